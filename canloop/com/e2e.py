@@ -7,6 +7,7 @@ version is as fast as any pure-Python library. Documented in the DBC's bus comme
 
 from __future__ import annotations
 
+import functools
 from enum import Enum
 
 _POLY = 0x1D
@@ -35,8 +36,18 @@ def crc8_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
 
 def message_crc(frame_id: int, payload: bytes | bytearray, crc_byte: int) -> int:
     """The CRC of one frame: Data ID (ID as 2 bytes LE), then payload without the CRC byte."""
-    data = frame_id.to_bytes(2, "little") + payload[:crc_byte] + payload[crc_byte + 1 :]
-    return crc8_j1850(data)
+    crc = _data_id_crc(frame_id)  # the Data ID part is the same for every frame of an ID
+    table = CRC8_TABLE
+    for index, byte in enumerate(payload):
+        if index != crc_byte:
+            crc = table[crc ^ byte]
+    return crc ^ 0xFF
+
+
+@functools.lru_cache(maxsize=4096)
+def _data_id_crc(frame_id: int) -> int:
+    """The CRC register after the two Data ID bytes (before the final XOR)."""
+    return crc8_j1850(frame_id.to_bytes(2, "little")) ^ 0xFF
 
 
 class CounterStatus(Enum):

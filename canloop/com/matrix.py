@@ -15,7 +15,7 @@ Conventions read from the DBC (documented in its bus comment):
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import cast
@@ -25,6 +25,7 @@ from can.typechecking import CanFilter
 from cantools.database.can import Message, Signal
 
 from canloop import DEFAULT_DBC
+from canloop.com.codec import MessageCodec, compile_codec, compile_range_check
 from canloop.com.secoc import MAC_SIGNAL, SecOCLayout
 from canloop.held_logs import held_logs
 
@@ -53,11 +54,20 @@ class MessageSpec:
     name: str = field(init=False, compare=False)
     frame_id: int = field(init=False, compare=False)
     length: int = field(init=False, compare=False)
+    is_extended_id: bool = field(init=False, compare=False)
+    is_fd: bool = field(init=False, compare=False)
+    codec: MessageCodec | None = field(init=False, compare=False, repr=False)
+    in_range: Callable[[Mapping[str, float]], bool] = field(init=False, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "name", str(self.message.name))
         object.__setattr__(self, "frame_id", int(self.message.frame_id))
         object.__setattr__(self, "length", int(self.message.length))
+        object.__setattr__(self, "is_extended_id", bool(self.message.is_extended_frame))
+        object.__setattr__(self, "is_fd", bool(self.message.is_fd))
+        object.__setattr__(self, "codec", compile_codec(self.message))
+        in_range = compile_range_check(self.ranges, every_signal=self.codec is not None)
+        object.__setattr__(self, "in_range", in_range)
 
     @property
     def senders(self) -> tuple[str, ...]:
@@ -75,17 +85,17 @@ class MessageSpec:
     def frames_per_cycle(self) -> int:
         return len(self.mux_values) if self.mux_signal else 1
 
-    @property
-    def is_extended_id(self) -> bool:
-        return bool(self.message.is_extended_frame)
-
     def decode(self, data: bytes | bytearray) -> dict[str, float]:
         """Physical values of every signal (numbers, not value-table names)."""
+        if self.codec is not None:
+            return self.codec.decode(data)
         decoded = self.message.decode(bytes(data), decode_choices=False, scaling=True)
         return cast("dict[str, float]", decoded)
 
     def encode(self, values: Mapping[str, float]) -> bytes:
         """The payload for physical ``values`` (cantools' ``encode(strict=False)``)."""
+        if self.codec is not None:
+            return self.codec.encode(values)
         return bytes(self.message.encode(values, scaling=True, strict=False))
 
 

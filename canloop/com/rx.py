@@ -22,7 +22,6 @@ from canloop.com.secoc import Authenticator, KeyRing, default_keyring, rebuild_f
 
 DEFAULT_TIMEOUT_CYCLES = 3.0
 DEFAULT_MAX_COUNTER_DELTA = 3  # accept up to two lost frames in a row, as OK_SOME_LOST
-_RANGE_SLACK = 1e-9
 
 
 @dataclass(frozen=True)
@@ -117,7 +116,7 @@ class Receiver:
         if len(data) != spec.length:
             stats.wrong_dlc += 1
             return None
-        if bool(msg.is_fd) != bool(spec.message.is_fd):
+        if bool(msg.is_fd) != spec.is_fd:
             stats.wrong_frame_format += 1
             return None
         try:
@@ -125,11 +124,9 @@ class Receiver:
         except Exception:  # cantools raises several types for undecodable payloads
             stats.decode_error += 1
             return None
-        for name, value in signals.items():
-            lo, hi = spec.ranges[name]
-            if not lo - _RANGE_SLACK <= value <= hi + _RANGE_SLACK:
-                stats.out_of_range += 1
-                return None
+        if not spec.in_range(signals):
+            stats.out_of_range += 1
+            return None
         if spec.crc_byte is not None and data[spec.crc_byte] != e2e.message_crc(
             spec.frame_id, data, spec.crc_byte
         ):

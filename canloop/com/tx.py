@@ -79,10 +79,16 @@ class TxState:
         ):
             raise KeyError(f"{name}: multiplexor value {mux!r} is not one of {spec.mux_values}")
         current = self.values[(name, mux)]
-        unknown = set(signals) - set(current)
-        if unknown:
-            raise KeyError(f"{name} has no application signal {sorted(unknown)}")
-        checked = {signal: self._checked(spec, signal, value) for signal, value in signals.items()}
+        ranges = spec.ranges
+        checked = {}
+        for signal, value in signals.items():
+            if signal not in current:
+                unknown = sorted(set(signals) - set(current))
+                raise KeyError(f"{name} has no application signal {unknown}")
+            number = float(value)
+            lo, hi = ranges[signal]
+            # The common case inline; NaN fails the comparison too and goes to _checked.
+            checked[signal] = number if lo <= number <= hi else self._checked(spec, signal, number)
         with self._lock:
             current.update(checked)
 
