@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 from collections import defaultdict
@@ -20,6 +21,7 @@ from canloop.busspec import BusSpecError, parse_bus_spec
 from canloop.clock import VirtualClock
 from canloop.com.matrix import Matrix
 from canloop.com.node import Node
+from canloop.embedded import paths, wire
 from canloop.embedded.interface import EmbeddedBus, VirtualTimeStallError
 from canloop.frame_bits import classic_frame_bits
 from tests.nodes import run_cli
@@ -136,6 +138,113 @@ def test_frames_of_one_instant_are_delivered_in_arbitration_order(bus_name: str)
     assert ids == [0x100, 0x300, 0x310]
 
 
+def _lockstep(bus: EmbeddedBus, period: float, steps: int, frame_id: int) -> list[can.Message]:
+    """A periodic participant: sends one frame per step, reads what came; what it read."""
+    got: list[can.Message] = []
+    for k in range(steps):
+        bus.send(can.Message(arbitration_id=frame_id, data=k.to_bytes(2, "little")))
+        msg = bus.wait_virtual(round((k + 1) * period, 9), 10.0)
+        while msg is not None:
+            got.append(msg)
+            msg = bus.recv(0.0)
+    bus.leave_virtual_time()
+    return got
+
+
+def _fast_and_slow(bus_name: str) -> tuple[list[can.Message], list[can.Message], EmbeddedBus]:
+    """A at 10 ms, B at 20 ms, 0.2 s of virtual time: what B read, the listener's trace, A."""
+    listener = EmbeddedBus(bus_name, clock="virtual", client_name="listener")
+    a, b = participant(bus_name, "A", 2), participant(bus_name, "B", 2)
+    with closing(listener, a, b):
+        fast = threading.Thread(target=_lockstep, args=(a, 0.01, 20, 0x100))
+        fast.start()
+        seen_by_b = _lockstep(b, 0.02, 10, 0x200)
+        fast.join(10)
+        return seen_by_b, drain(listener), a
+
+
+def test_a_participant_released_alone_runs_on_to_the_next_deadline_of_the_others(
+    bus_name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    seen_by_b, trace, a = _fast_and_slow(bus_name)
+    # A is alone at every odd 10 ms: it goes on to B's next deadline without a round trip.
+    assert a.advances >= 9
+    assert a.releases + a.advances >= 20
+    # Nothing changes on the bus: each frame stamped with the step that sent it, and B reads
+    # at its wake at t exactly A's frames sent before t.
+    assert [(m.arbitration_id, m.timestamp) for m in trace if m.arbitration_id == 0x100] == [
+        (0x100, pytest.approx(k * 0.01)) for k in range(20)
+    ]
+    read_at = [int.from_bytes(m.data, "little") for m in seen_by_b]
+    assert read_at == list(range(20))  # the last, sent at 190 ms, at its wake at 200 ms
+    # The same exchange released through the hub at every deadline gives the same trace.
+    monkeypatch.setenv("CANLOOP_VIRTUAL_GRANTS", "0")
+    _seen, plain, a_plain = _fast_and_slow(bus_name + "p")
+    assert a_plain.advances == 0
+    assert [(m.arbitration_id, m.timestamp, bytes(m.data)) for m in plain] == [
+        (m.arbitration_id, m.timestamp, bytes(m.data)) for m in trace
+    ]
+
+
+def test_a_frame_sent_by_a_listener_during_a_grant_counts_as_sent_when_it_ends(
+    bus_name: str,
+) -> None:
+    listener = EmbeddedBus(bus_name, clock="virtual", client_name="listener")
+    a, b = participant(bus_name, "A", 2), participant(bus_name, "B", 2)
+    granted = threading.Event()
+    sent = threading.Event()
+    got_a: list[tuple[float, can.Message]] = []
+
+    def run_a() -> None:
+        for k in range(6):
+            msg = a.wait_virtual(round((k + 1) * 0.01, 9), 10.0)
+            if a.virtual_time == pytest.approx(0.01) and not granted.is_set():
+                granted.set()  # released alone at 10 ms with a horizon of 20 ms
+                sent.wait(10)
+                time.sleep(0.2)  # the listener's frame reaches the hub meanwhile
+            while msg is not None:
+                got_a.append((a.virtual_time, msg))
+                msg = a.recv(0.0)
+        a.leave_virtual_time()
+
+    seen_by_b: list[can.Message] = []
+    with closing(listener, a, b):
+        threads = [
+            threading.Thread(target=run_a),
+            threading.Thread(target=lambda: seen_by_b.extend(_lockstep(b, 0.02, 3, 0x200))),
+        ]
+        for thread in threads:
+            thread.start()
+        assert granted.wait(10)
+        listener.send(can.Message(arbitration_id=0x7AB, data=b"\x01"))
+        sent.set()
+        for thread in threads:
+            thread.join(10)
+        trace = drain(listener)
+    # Stamped where A had got to (20 ms), not where the hub's clock stood (10 ms): A ran
+    # its 20 ms step before the frame could reach it, so nobody may see it stamped earlier.
+    (injected,) = [m for m in seen_by_b if m.arbitration_id == 0x7AB]
+    assert injected.timestamp == pytest.approx(0.02)
+    assert [(t, m.arbitration_id) for t, m in got_a if m.arbitration_id == 0x7AB] == [
+        (pytest.approx(0.03), 0x7AB)
+    ]
+    assert 0x7AB not in {m.arbitration_id for m in trace}  # a listener hears no own frames
+
+
+def test_going_on_without_a_grant_is_a_protocol_error(bus_name: str) -> None:
+    a, b = participant(bus_name, "A", 2), participant(bus_name, "B", 2)
+    with closing(a, b):
+        a._send_record(wire.control_record(wire.Kind.ADVANCE, 5.0))  # no release gave that
+        with pytest.raises(can.CanOperationError, match="hub"):
+            for _ in range(3):
+                a.wait_virtual(1.0, 10.0)
+    deadline = time.monotonic() + 10.0
+    while "outside its grant" not in paths.log_path(bus_name).read_text():
+        assert time.monotonic() < deadline, "the hub did not say why it dropped the client"
+        time.sleep(0.05)
+    assert "ADVANCE to 5.000000 s outside its grant" in paths.log_path(bus_name).read_text()
+
+
 class _SlowSender:
     """A socket whose sends take a while: widens the window in which a second thread of
     the same bus sends too (the race CI hit under load)."""
@@ -203,10 +312,12 @@ def test_virtual_time_is_refused_with_real_hardware() -> None:
 
 @pytest.mark.slow
 def test_catchup_in_virtual_time_passes_and_is_byte_identical_twice(
-    tmp_path: Path, bus_name: str
+    tmp_path: Path, bus_name: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     traces = []
-    for run in ("a", "b"):
+    for run in ("a", "b", "no-grants"):
+        if run == "no-grants":  # every deadline released through the hub: the same trace
+            monkeypatch.setenv("CANLOOP_VIRTUAL_GRANTS", "0")
         out = tmp_path / run
         result = run_cli(
             "run", "catchup", "--clock", "virtual", "--bus", f"canloop:{bus_name}",
@@ -215,7 +326,13 @@ def test_catchup_in_virtual_time_passes_and_is_byte_identical_twice(
         assert result.returncode == 0, result.stdout + result.stderr
         traces.append((out / "trace.log").read_bytes())
     assert len(traces[0]) > 1_000_000
-    assert traces[0] == traces[1]
+    assert traces[0] == traces[1] == traces[2]
+    grants = re.findall(
+        r"(\d+) releases, (\d+) of them with a grant", paths.log_path(bus_name).read_text()
+    )
+    assert len(grants) == 3
+    assert int(grants[0][1]) > 1000  # the PLANT, alone at every other 10 ms instant
+    assert int(grants[2][1]) == 0
     assert SCENARIOS["catchup"].run_time == 90.0
     # Timing assertions become exact: every periodic message on its DBC cycle to the µs.
     frames = load_frames(tmp_path / "a" / "trace.log")

@@ -2,10 +2,12 @@
 
 The figure is the real-time factor of the RUN window — scenario seconds per wall-clock
 second between the bench's RUN and STOP frames (``RunResult.realtime_factor``) — for the
-catch-up scenario in virtual time, against the same scenario in real time (whose factor is
-1 by construction; measuring it checks the bench keeps up). Process start-up (imports, DBC
-parsing, MPC build: the same in both modes) is reported separately as the whole command's
-wall time.
+catch-up scenario (90 s) and the urban scenario (seed 1, eco, to the end of the route) in
+virtual time, against the same scenario in real time (whose factor is 1 by construction;
+measuring it checks the bench keeps up). Urban's real-time baseline runs the first 60 s of
+the route only: the full route takes four minutes of wall time. Process start-up (imports,
+DBC parsing, MPC build, SUMO network: the same in both modes) is reported separately as the
+whole command's wall time.
 """
 
 from __future__ import annotations
@@ -24,10 +26,14 @@ from bench.sequencer import Timing
 from canloop.com.matrix import Matrix
 
 TARGET_FACTOR = 30.0  # issue 6: catch-up >= 30x real time in virtual time
+URBAN_TARGET_FACTOR = 20.0  # issue 6: urban >= 20x
+URBAN_REAL_TIME_WINDOW = 60.0  # s of RUN for urban's real-time baseline
 
 
-def _run(clock: str, run_time: float, bitrate: int = 0) -> tuple[RunResult, float]:
-    scenario = SCENARIOS["catchup"]
+def _run(
+    clock: str, run_time: float, bitrate: int = 0, name: str = "catchup"
+) -> tuple[RunResult, float]:
+    scenario = SCENARIOS[name]
     spec = f"canloop:perf{uuid.uuid4().hex[:8]}"
     if bitrate:
         spec += f",bitrate={bitrate}"
@@ -40,10 +46,11 @@ def _run(clock: str, run_time: float, bitrate: int = 0) -> tuple[RunResult, floa
             timing=Timing(run_time=run_time, startup_timeout=60.0),
             run_dir=Path(tmp),
             clock=clock,
+            finish_when=scenario.finish_when,
         )
         total = time.monotonic() - started
     if not result.ok:
-        raise RuntimeError(f"catch-up in {clock} time failed: {result.aborted}")
+        raise RuntimeError(f"{name} in {clock} time failed: {result.aborted}")
     return result, total
 
 
@@ -91,6 +98,8 @@ def run(quick: bool = False) -> tuple[list[Row], dict[str, Any]]:
             None,
         ),
     ]
+    urban_rows, urban_details = _urban(quick)
+    rows += urban_rows
     details = {
         "run_time_s": run_time,
         "virtual_factors": factors,
@@ -99,5 +108,38 @@ def run(quick: bool = False) -> tuple[list[Row], dict[str, Any]]:
         "timing_model_factor": timed.realtime_factor,
         "real_factor": real_factor,
         "real_total_wall_s": real_total,
+        **urban_details,
+    }
+    return rows, details
+
+
+def _urban(quick: bool) -> tuple[list[Row], dict[str, Any]]:
+    """Urban to the end of its route in virtual time, against its first minute in real time."""
+    window = 20.0 if quick else URBAN_REAL_TIME_WINDOW
+    real, _ = _run("real", window, name="urban")
+    virtual = [
+        _run("virtual", SCENARIOS["urban"].run_time, name="urban") for _ in range(1 if quick else 2)
+    ]
+    factors = [r.realtime_factor or 0.0 for r, _ in virtual]
+    factor = statistics.median(factors)
+    rows = [
+        Row(
+            "vtime",
+            "urban seed 1 to the route end, RUN factor",
+            "x real time",
+            factor,
+            real.realtime_factor or 0.0,
+            f"first {window:.0f} s in real time",
+            True,
+            f">= {URBAN_TARGET_FACTOR:.0f}x",
+            factor >= URBAN_TARGET_FACTOR,
+        )
+    ]
+    details = {
+        "urban_virtual_factors": factors,
+        "urban_virtual_run_s": [
+            r.run_window[1] - r.run_window[0] for r, _ in virtual if r.run_window is not None
+        ],
+        "urban_real_factor": real.realtime_factor,
     }
     return rows, details

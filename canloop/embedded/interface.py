@@ -85,6 +85,9 @@ class EmbeddedBus(can.BusABC):
         self._rxpos = 0
         self._bytes_read = wire.RECORD_SIZE  # the WELCOME, read by the handshake
         self.stall_notice = ""
+        self._horizon = 0.0  # virtual time up to which the hub lets us run on (ADVANCE)
+        self.releases = 0  # virtual time: times the hub released us
+        self.advances = 0  # virtual time: deadlines we went on to inside a grant
         self._held: deque[can.Message] = deque()  # frames that came with a virtual release
         self._send_lock = threading.Lock()
         self._closed = False
@@ -217,6 +220,8 @@ class EmbeddedBus(can.BusABC):
         kind = record[0]
         if kind == wire.Kind.TIME:
             self.virtual_time = max(self.virtual_time, wire.HEADER.unpack_from(record)[5])
+            self._horizon = wire.release_horizon(record)
+            self.releases += 1
             return True
         if kind == wire.Kind.STALL:
             self.stall_notice = wire.control_text(record)
@@ -238,6 +243,13 @@ class EmbeddedBus(can.BusABC):
         if self.clock_mode != wire.ClockMode.VIRTUAL or not self._hello.participant:
             raise can.CanOperationError(f"{self.channel_info}: not a virtual-time participant")
         size = wire.RECORD_SIZE
+        if (
+            self.virtual_time < deadline <= self._horizon
+            and not self._held
+            and len(self._rxbuf) - self._rxpos < size
+        ):
+            self._advance(deadline)
+            return None
         started = time.monotonic()
         self.stall_notice = ""
         held = self._held
@@ -268,6 +280,21 @@ class EmbeddedBus(can.BusABC):
                     return held.popleft() if held else None
                 if record[0] == wire.Kind.STALL:
                     break  # re-announce the wait: the notice changed our read count
+
+    def _advance(self, deadline: float) -> None:
+        """Go on to ``deadline`` inside our release's horizon, without a round trip: every
+        other participant waits until at least the horizon, so nothing can reach us before
+        it. Our frames so far belong to the time we leave; the hub learns it from ADVANCE,
+        batched with them. At the horizon itself others are released too, and only once the
+        hub knows where we are: then the batch goes out now."""
+        record = wire.control_record(wire.Kind.ADVANCE, deadline)
+        if deadline >= self._horizon:
+            self._send_record(record, batched=True)
+        else:
+            with self._send_lock:
+                self._outbuf += record
+        self.virtual_time = deadline
+        self.advances += 1
 
     def leave_virtual_time(self) -> None:
         """Stop holding the clock back (a node that has finished; it may still listen)."""

@@ -14,6 +14,16 @@ participant is still running, time stands still. Once all are waiting:
 2. with no frame left to deliver, time jumps to the earliest deadline and those
    participants are released with their mail and TIME(T).
 
+A participant released alone gets a *horizon* with its release: the next deadline of any
+other participant. Nothing can reach it before then, so it runs its own deadlines up to the
+horizon without a round trip (wire ADVANCE), its frames tagged with the time of the step
+that sent them; a frame from anyone else arriving meanwhile (a listener that sends, a node
+just joining) is held and counts as sent at the granted participant's time when the grant
+ends. The schedule, the stamps and the delivery order are those of the plain barrier, step
+for step (the bench's trace is byte-identical with grants off: ``CANLOOP_VIRTUAL_GRANTS=0``,
+a developer's switch); what goes is a process wake per skipped release. No grants with the
+bus timing model, or while a participant without a deadline waits for frames.
+
 A frame sent at ``t`` therefore reaches every receiver before any node runs past ``t``
 (conservative synchronisation, as in dSPACE VEOS or an HLA time-regulating federation);
 execution itself takes no virtual time. Listeners that are not participants (loggers,
@@ -30,6 +40,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import os
 import time
 
 from canloop.embedded import wire
@@ -42,6 +53,9 @@ FD_DATA_BITRATE = 2_000_000  # bit/s of a CAN FD data phase with bit-rate switch
 STALL_NOTICE = 2.0  # s of wall time without progress before waiting participants hear why
 _UNBOUNDED = 1 << 62  # participants must never lose a frame: that would break determinism
 _COUNT_MASK = 0xFFFFFFFF
+GRANTS_ENV = "CANLOOP_VIRTUAL_GRANTS"  # "0": release every deadline through the hub
+
+Pending = tuple[float, tuple[int, int, str, int, int], bytearray, "_Client"]
 
 
 class VirtualHub(Hub):
@@ -59,12 +73,19 @@ class VirtualHub(Hub):
         # Frames for a waiting participant, handed over with its release: one wake per
         # deadline instead of one per delivery (most of the lockstep's cost).
         self.mailboxes: dict[_Client, list[bytes | bytearray]] = {}
-        # ((arbitration priority), sender name, sender id, sequence) -> record, sender
-        self.pending: list[tuple[tuple[int, int, str, int, int], bytearray, _Client]] = []
+        # (send time, (arbitration priority, sender name, sender id, sequence), record, sender)
+        self.pending: list[Pending] = []
         # The timing model's bus: the frame on the wire (end time, frame) and when it is free.
-        self.on_wire: (
-            tuple[float, tuple[tuple[int, int, str, int, int], bytearray, _Client]] | None
-        ) = None
+        self.on_wire: tuple[float, Pending] | None = None
+        # The participant running on a grant (see the module docstring), its horizon, the
+        # time of the step it is in, and what others sent meanwhile.
+        self.granted: _Client | None = None
+        self.grant_horizon = 0.0
+        self.granted_time = 0.0
+        self.held_during_grant: list[tuple[bytearray, _Client]] = []
+        self.self_released: set[_Client] = set()  # went on by ADVANCE: no TIME to send
+        self.grants = os.environ.get(GRANTS_ENV, "1") != "0"
+        self.grants_given = 0
         self.bus_free_at = 0.0
         self._sequence = 0
         self._last_progress = time.monotonic()
@@ -73,6 +94,16 @@ class VirtualHub(Hub):
 
     def now(self) -> float:
         return self.time
+
+    def _shutdown(self) -> None:
+        log.info(
+            "hub %s: virtual time %.3f s, %d releases, %d of them with a grant",
+            self.name,
+            self.time,
+            self.releases,
+            self.grants_given,
+        )
+        super()._shutdown()
 
     # -- membership ----------------------------------------------------------------------
     def _joined(self, client: _Client) -> None:
@@ -84,11 +115,15 @@ class VirtualHub(Hub):
             self.joined_participants += 1
 
     def _left(self, client: _Client) -> None:
+        self._end_grant(client)
+        self.self_released.discard(client)
         self.participants.pop(client, None)
         self.waiting.pop(client, None)  # frames it sent before leaving are still delivered
         self.mailboxes.pop(client, None)
 
     def _stop_participating(self, client: _Client) -> None:
+        self._end_grant(client)
+        self.self_released.discard(client)
         self.participants.pop(client, None)
         self.waiting.pop(client, None)
         mail = self.mailboxes.pop(client, None)
@@ -103,24 +138,38 @@ class VirtualHub(Hub):
             kind = chunk[offset]
             if kind == wire.KIND_FRAME:
                 record = bytearray(view[offset : offset + size])
-                key = (
-                    *arbitration_key(
-                        int.from_bytes(record[4:8], "little"), record[1] & wire.FLAG_EXTENDED
-                    ),
-                    client.name,
-                    client.client_id,
-                    self._sequence,
-                )
-                self._sequence += 1
-                self.pending.append((key, record, client))
                 client.frames_in += 1
+                if self.granted is None:
+                    self._add_pending(self.time, record, client)
+                elif client is self.granted:
+                    self._add_pending(self.granted_time, record, client)
+                else:  # sent while a grant runs: counts as sent when it ends
+                    self.held_during_grant.append((record, client))
             elif kind == wire.Kind.WAIT:
                 if client not in self.participants:
                     continue
                 _k, _f, _l, _r, count, deadline = wire.HEADER.unpack_from(chunk, offset)
+                self.self_released.discard(client)  # blocks now, whatever it went on to
+                if client is self.granted:
+                    self._end_grant(client)
+                elif self.granted is not None:  # a node joining: not before the horizon
+                    deadline = max(deadline, self.grant_horizon)
                 # Records it has not read yet will wake it anyway: it is still running.
                 if count == client.records_out & _COUNT_MASK:
                     self.waiting[client] = deadline
+            elif kind == wire.Kind.ADVANCE:
+                deadline = wire.HEADER.unpack_from(chunk, offset)[5]
+                if client is not self.granted or not (
+                    self.granted_time < deadline <= self.grant_horizon
+                ):
+                    self._drop_client(
+                        client,
+                        f"protocol error: ADVANCE to {deadline:.6f} s outside its grant",
+                    )
+                    return
+                self.granted_time = deadline
+                self.waiting[client] = deadline
+                self.self_released.add(client)
             elif kind == wire.Kind.LEAVE:
                 self._stop_participating(client)
             elif kind == wire.Kind.FILTER:
@@ -128,6 +177,41 @@ class VirtualHub(Hub):
             else:
                 self._drop_client(client, f"protocol error: record kind {kind}")
                 return
+
+    def _add_pending(self, sent: float, record: bytearray, sender: _Client) -> None:
+        key = (
+            *arbitration_key(int.from_bytes(record[4:8], "little"), record[1] & wire.FLAG_EXTENDED),
+            sender.name,
+            sender.client_id,
+            self._sequence,
+        )
+        self._sequence += 1
+        self.pending.append((sent, key, record, sender))
+
+    # -- grants ----------------------------------------------------------------------------
+    def _end_grant(self, client: _Client) -> None:
+        """``client``'s grant (if it has one) is over: what others sent meanwhile counts as
+        sent at the time it got to."""
+        if client is not self.granted:
+            return
+        self.granted = None
+        for record, sender in self.held_during_grant:
+            self._add_pending(self.granted_time, record, sender)
+        self.held_during_grant = []
+
+    def _horizon(self, client: _Client) -> float:
+        """How far ``client``, released alone now, may run on: to the next deadline of
+        anyone else, and no further than a frame sent but not yet delivered (one from an
+        instant a float ulp from this one, which it must see past there). No grant when a
+        deadline-free participant could answer its frames at once, with the timing model,
+        or when nobody else is there to bound it."""
+        if not self.grants or self.bitrate or client.receive_own:
+            return self.time
+        others = [d for c, d in self.waiting.items() if c is not client]
+        if len(others) != len(self.participants) - 1 or not others:
+            return self.time
+        horizon = min([*others, *(p[0] for p in self.pending)])
+        return horizon if math.isfinite(horizon) else self.time
 
     # -- the scheduler -------------------------------------------------------------------
     def _after_events(self) -> None:
@@ -138,21 +222,52 @@ class VirtualHub(Hub):
             if self.bitrate:
                 if self._transmit_until(deadline):
                     continue
-            elif self.pending:
-                self._deliver(self._take_pending())
+            elif self.pending and self._deliver_before(deadline):
                 continue
             if not self.waiting or math.isinf(deadline):
                 break  # nobody needs time (a deadlock the STALL notice reports)
             self.time = max(self.time, deadline)
-            release = wire.control_record(wire.Kind.TIME, self.time)
-            for client, wake in list(self.waiting.items()):
-                if wake <= self.time:
-                    del self.waiting[client]
-                    mail = self.mailboxes.pop(client, [])
-                    self._enqueue(client, b"".join([*mail, release]), frames=len(mail))
-                    self.releases += 1
+            due = [client for client, wake in self.waiting.items() if wake <= self.time]
+            for client in due:
+                del self.waiting[client]
+            for client in due:
+                self._release(client, alone=len(due) == 1)
             self._last_progress = time.monotonic()
         self._notice_stall()
+
+    def _release(self, client: _Client, alone: bool) -> None:
+        mail = self.mailboxes.pop(client, [])
+        if client in self.self_released:  # it went on by itself (ADVANCE) and runs already
+            self.self_released.discard(client)
+            if mail:  # cannot happen: all others waited and its echoes are not granted
+                self._drop_client(client, "internal error: mail for a granted participant")
+            return
+        horizon = self._horizon(client) if alone else self.time
+        if horizon > self.time:
+            self.granted, self.grant_horizon, self.granted_time = client, horizon, self.time
+            self.grants_given += 1
+            release = wire.control_record(wire.Kind.TIME, self.time, horizon=horizon)
+        else:
+            release = wire.control_record(wire.Kind.TIME, self.time)
+        self._enqueue(client, b"".join([*mail, release]), frames=len(mail))
+        self.releases += 1
+
+    def _deliver_before(self, deadline: float) -> bool:
+        """Deliver the pending frames sent before ``deadline`` — or at the present instant,
+        which a participant waiting for the present time is woken again to read — in time
+        and bus order; True when there were any. (Frames sent at ``deadline`` by a
+        participant that went on to it wait: those released then must not see them.)"""
+        now = self.time
+        ready = [p for p in self.pending if p[0] < deadline or p[0] <= now]
+        if not ready:
+            return False
+        if len(ready) == len(self.pending):
+            self.pending = []
+        else:
+            self.pending = [p for p in self.pending if not (p[0] < deadline or p[0] <= now)]
+        ready.sort(key=lambda p: (p[0], p[1]))
+        self._deliver(ready)
+        return True
 
     # -- the bus timing model (bitrate > 0) ----------------------------------------------
     def _transmit_until(self, deadline: float) -> bool:
@@ -160,35 +275,29 @@ class VirtualHub(Hub):
         frame on the wire if it ends before ``deadline``. True when something happened."""
         if self.on_wire is None and self.pending:
             # Arbitration among every frame waiting when the bus falls idle: lowest ID wins.
-            winner = min(self.pending, key=lambda p: p[0])
+            winner = min(self.pending, key=lambda p: p[1])
             self.pending.remove(winner)
             start = max(self.time, self.bus_free_at)
-            self.on_wire = (start + self._duration(winner[1]), winner)
+            self.on_wire = (start + self._duration(winner[2]), winner)
         if self.on_wire is None or self.on_wire[0] > deadline:
             return False
-        end, frame = self.on_wire
+        end, (_sent, key, record, sender) = self.on_wire
         self.on_wire = None
         self.time = self.bus_free_at = end
-        self._deliver([frame])  # stamped with its end of frame, as a controller does
+        self._deliver([(end, key, record, sender)])  # stamped at its end, as a controller does
         return True
 
     def _duration(self, record: bytes | bytearray) -> float:
         return frame_duration(record, self.bitrate)
 
-    def _take_pending(self) -> list[tuple[tuple[int, int, str, int, int], bytearray, _Client]]:
-        batch = sorted(self.pending, key=lambda p: p[0])
-        self.pending = []
-        return batch
-
-    def _deliver(
-        self, batch: list[tuple[tuple[int, int, str, int, int], bytearray, _Client]]
-    ) -> None:
-        """Frames that have just been on the bus, in bus order, to every receiver."""
-        for _key, record, _sender in batch:
-            wire.STAMP.pack_into(record, wire.TIMESTAMP_OFFSET, self.time)
+    def _deliver(self, batch: list[Pending]) -> None:
+        """Frames that have just been on the bus, in bus order, stamped with the time they
+        were sent (the timing model: their end of frame), to every receiver."""
+        for sent, _key, record, _sender in batch:
+            wire.STAMP.pack_into(record, wire.TIMESTAMP_OFFSET, sent)
         self.frames_forwarded += len(batch)
-        records = [record for _key, record, _sender in batch]
-        senders = [sender for _key, _record, sender in batch]
+        records = [record for _sent, _key, record, _sender in batch]
+        senders = [sender for _sent, _key, _record, sender in batch]
         keys: list[int | None] | None = None
         # Once per batch and receiver, not per frame and receiver: with every node, the
         # recorder and the bench on the bus this loop runs for each frame several times.
@@ -252,7 +361,8 @@ class VirtualHub(Hub):
         log.warning("hub %s: virtual time stuck at %.6f s (%s)", self.name, self.time, why)
         notice = wire.control_record(wire.Kind.STALL, self.time, text=why)
         for client in self.waiting:
-            self._enqueue(client, notice, frames=0)
+            if client not in self.self_released:  # it is not blocked: it runs on a grant
+                self._enqueue(client, notice, frames=0)
 
 
 def frame_duration(record: bytes | bytearray, bitrate: int) -> float:

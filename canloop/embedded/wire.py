@@ -9,9 +9,13 @@ length, which is what makes it fast in Python. Layout, little-endian::
 Virtual time (a hub started with ``--clock virtual``) adds control records that reuse the
 same layout: WAIT (client → hub: "block me until ``timestamp``"; ``arbitration_id`` counts
 the records the client has read so far, so the hub knows whether it has seen every frame
-already delivered), TIME (hub → client: "released, the time is ``timestamp``"), LEAVE
-(client → hub: stop taking part in the lockstep) and STALL (hub → a waiting client: time
-has not moved for a while; ``data`` names the participants still running).
+already delivered), TIME (hub → client: "released, the time is ``timestamp``"; with
+``length`` 8, ``data`` holds the release's horizon, an f64: see ADVANCE), ADVANCE (client →
+hub: "I go on to ``timestamp`` without waiting", allowed up to the horizon of the client's
+release: the hub grants one to a participant it releases alone, up to the next deadline of
+any other participant, since nothing can reach it before then), LEAVE (client → hub: stop
+taking part in the lockstep) and STALL (hub → a waiting client: time has not moved for a
+while; ``data`` names the participants still running).
 
 FILTER (client → hub, either clock) is a CAN controller's acceptance filter: the hub sends
 the client only frames whose identifier is in the set (error frames always). A set of N
@@ -32,7 +36,7 @@ HEADER = struct.Struct("<BBBBId")
 STAMP = struct.Struct("<d")
 RECORD_SIZE = HEADER.size + 64
 TIMESTAMP_OFFSET = 8
-PROTOCOL_VERSION = 3
+PROTOCOL_VERSION = 4
 MAGIC = b"CANLOOP1"
 
 
@@ -45,6 +49,7 @@ class Kind(IntEnum):
     LEAVE = 5  # client -> hub (virtual time)
     STALL = 6  # hub -> client (virtual time)
     FILTER = 7  # client -> hub: acceptance filter (either clock)
+    ADVANCE = 8  # client -> hub (virtual time): going on to a deadline inside the horizon
 
 
 class ClockMode(IntEnum):
@@ -226,10 +231,19 @@ class Welcome:
         return cls(hub_pid, client_id, ClockMode(clock), time, bitrate)
 
 
-def control_record(kind: Kind, time: float = 0.0, count: int = 0, text: str = "") -> bytes:
-    """A WAIT / TIME / LEAVE / STALL record."""
-    data = text.encode()[:64]
+def control_record(
+    kind: Kind, time: float = 0.0, count: int = 0, text: str = "", horizon: float | None = None
+) -> bytes:
+    """A WAIT / TIME / ADVANCE / LEAVE / STALL record (``horizon``: a TIME's, see above)."""
+    data = text.encode()[:64] if horizon is None else STAMP.pack(horizon)
     return HEADER.pack(kind, 0, len(data), 0, count & 0xFFFFFFFF, time) + data.ljust(64, b"\0")
+
+
+def release_horizon(record: bytes | bytearray | memoryview) -> float:
+    """The horizon of a TIME record: its own time when it grants none."""
+    if record[2] == STAMP.size:
+        return float(STAMP.unpack_from(record, HEADER.size)[0])
+    return float(HEADER.unpack_from(record)[5])
 
 
 def control_text(record: bytes | bytearray | memoryview) -> str:
