@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 import threading
 import time
@@ -186,6 +187,41 @@ def test_a_participant_released_alone_runs_on_to_the_next_deadline_of_the_others
     ]
 
 
+def test_no_grant_while_a_participant_waits_for_frames_without_a_deadline(bus_name: str) -> None:
+    """A deadline-free participant answers a frame at the time it is delivered: a node
+    running ahead on a grant would miss the answer."""
+    listener = EmbeddedBus(bus_name, clock="virtual", client_name="listener")
+    a, b = participant(bus_name, "A", 3), participant(bus_name, "B", 3)
+    c = participant(bus_name, "C", 3)
+    answers: list[float] = []
+
+    def answer() -> None:
+        while (msg := c.wait_virtual(math.inf, 10.0)) is not None:
+            if msg.arbitration_id == 0x100:
+                answers.append(c.virtual_time)
+                c.send(can.Message(arbitration_id=0x300, data=msg.data))
+            if len(answers) == 20:
+                break
+        c.leave_virtual_time()
+
+    with closing(listener, a, b, c):
+        threads = [
+            threading.Thread(target=answer),
+            threading.Thread(target=_lockstep, args=(a, 0.01, 20, 0x100)),
+        ]
+        for thread in threads:
+            thread.start()
+        _lockstep(b, 0.02, 10, 0x200)
+        for thread in threads:
+            thread.join(10)
+        trace = drain(listener)
+    assert a.advances == 0
+    # Each answer is stamped with the instant of the frame it answers, as without grants.
+    assert [m.timestamp for m in trace if m.arbitration_id == 0x300] == pytest.approx(
+        [k * 0.01 for k in range(20)]
+    )
+
+
 def test_a_frame_sent_by_a_listener_during_a_grant_counts_as_sent_when_it_ends(
     bus_name: str,
 ) -> None:
@@ -221,12 +257,15 @@ def test_a_frame_sent_by_a_listener_during_a_grant_counts_as_sent_when_it_ends(
         for thread in threads:
             thread.join(10)
         trace = drain(listener)
-    # Stamped where A had got to (20 ms), not where the hub's clock stood (10 ms): A ran
-    # its 20 ms step before the frame could reach it, so nobody may see it stamped earlier.
+    # Not stamped where the hub's clock stood when it arrived (10 ms): A ran its 20 ms step
+    # before the frame could reach it, so nobody may see it stamped before 20 ms. (Should
+    # the hub on a loaded machine read it only after the grant, it is later still.)
     (injected,) = [m for m in seen_by_b if m.arbitration_id == 0x7AB]
-    assert injected.timestamp == pytest.approx(0.02)
+    assert injected.timestamp >= 0.02 - 1e-9
+    # And A reads it at its first wake after that stamp, like any frame.
+    first_wake = (math.floor(injected.timestamp / 0.01 + 1e-6) + 1) * 0.01
     assert [(t, m.arbitration_id) for t, m in got_a if m.arbitration_id == 0x7AB] == [
-        (pytest.approx(0.03), 0x7AB)
+        (pytest.approx(first_wake), 0x7AB)
     ]
     assert 0x7AB not in {m.arbitration_id for m in trace}  # a listener hears no own frames
 

@@ -210,8 +210,9 @@ class VirtualHub(Hub):
         others = [d for c, d in self.waiting.items() if c is not client]
         if len(others) != len(self.participants) - 1 or not others:
             return self.time
-        horizon = min([*others, *(p[0] for p in self.pending)])
-        return horizon if math.isfinite(horizon) else self.time
+        if not all(math.isfinite(d) for d in others):  # woken by frames, it answers at once
+            return self.time
+        return min([*others, *(p[0] for p in self.pending)])
 
     # -- the scheduler -------------------------------------------------------------------
     def _after_events(self) -> None:
