@@ -29,8 +29,14 @@ def _wait_for(predicate, timeout: float, what: str) -> None:  # type: ignore[no-
 def test_can_logger_records_what_nodes_send(bus_name: str, tmp_path: Path, matrix: Matrix) -> None:
     trace = tmp_path / "logger.log"
     plant = start_restbus("PLANT", bus_name)
+    # As a user runs it, Ctrl-C included: a test run started as a background job inherits
+    # an ignored SIGINT, and python-can's logger relies on Python's KeyboardInterrupt.
+    start_logger = (
+        "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+        "sys.argv[0] = 'can.logger'; runpy.run_module('can.logger', run_name='__main__')"
+    )
     logger = subprocess.Popen(
-        [sys.executable, "-m", "can.logger", "-i", "canloop", "-c", bus_name, "-f", str(trace)],
+        [sys.executable, "-c", start_logger, "-i", "canloop", "-c", bus_name, "-f", str(trace)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
