@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from bench.perf import com_suite
 from canloop import DEFAULT_DBC
 from canloop.com.codec import compile_codec, compile_range_check
 from canloop.com.matrix import Matrix, MessageSpec
@@ -135,3 +136,16 @@ def test_range_check_matches_the_ranges_with_slack() -> None:
         assert not check({"A": 10.01, "B": 0.0})
         assert not check({"A": 1.0, "B": math.nan})
     assert compile_range_check(ranges, every_signal=False)({"A": 3.0})  # B multiplexed out
+
+
+def test_the_codec_benchmark_runs_and_checks_what_it_times() -> None:
+    """``make bench``'s com suite (not a timed test: it only has to run and compare)."""
+    rows, details = com_suite.run(quick=True)
+    assert [r.metric for r in rows] == [
+        "decode, median per frame",
+        "decode, p99 per frame",
+        "encode, median per frame",
+        "encode, p99 per frame",
+    ]
+    assert all(r.value > 0 and r.baseline for r in rows)
+    assert details["messages"] == len(OUR.messages)

@@ -12,6 +12,7 @@ from pathlib import Path
 from bench.perf import (
     bus_suite,
     busload_suite,
+    com_suite,
     mpc_suite,
     plant_suite,
     trace_suite,
@@ -23,6 +24,7 @@ from bench.perf.report import format_table, write_json
 SUITES = {
     "bus": bus_suite,
     "busload": busload_suite,
+    "com": com_suite,
     "mpc": mpc_suite,
     "plant": plant_suite,
     "trace": trace_suite,
