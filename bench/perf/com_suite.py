@@ -62,18 +62,17 @@ def run(quick: bool = False) -> tuple[list[Row], dict[str, Any]]:
             codec, message = spec.codec, spec.message
             assert codec is not None
             payloads, values = cases[spec.name]
-            t, ours = _timed(codec.decode, payloads)
-            times["dec_ours"] += t
-            t, ref = _timed(functools.partial(_cantools_decode, message), payloads)
-            times["dec_ref"] += t
-            if ours != ref:
-                raise RuntimeError(f"{spec.name}: generated decode differs from cantools'")
-            t, ours = _timed(codec.encode, values)
-            times["enc_ours"] += t
-            t, ref = _timed(functools.partial(_cantools_encode, message), values)
-            times["enc_ref"] += t
-            if ours != ref:
-                raise RuntimeError(f"{spec.name}: generated encode differs from cantools'")
+            calls: list[tuple[str, Callable[[Any], Any], Callable[[Any], Any], list[Any]]] = [
+                ("dec", codec.decode, functools.partial(_cantools_decode, message), payloads),
+                ("enc", codec.encode, functools.partial(_cantools_encode, message), values),
+            ]
+            for op, generated, reference, args in calls:
+                t, ours = _timed(generated, args)
+                times[f"{op}_ours"] += t
+                t, ref = _timed(reference, args)
+                times[f"{op}_ref"] += t
+                if ours != ref:
+                    raise RuntimeError(f"{spec.name}: generated {op}ode differs from cantools'")
     rows = []
     for op in ("decode", "encode"):
         ours, ref = times[f"{op[:3]}_ours"], times[f"{op[:3]}_ref"]
