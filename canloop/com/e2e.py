@@ -36,12 +36,8 @@ def crc8_j1850(data: bytes | bytearray, crc: int = 0xFF) -> int:
 
 def message_crc(frame_id: int, payload: bytes | bytearray, crc_byte: int) -> int:
     """The CRC of one frame: Data ID (ID as 2 bytes LE), then payload without the CRC byte."""
-    crc = _data_id_crc(frame_id)  # the Data ID part is the same for every frame of an ID
-    table = CRC8_TABLE
-    for index, byte in enumerate(payload):
-        if index != crc_byte:
-            crc = table[crc ^ byte]
-    return crc ^ 0xFF
+    # The Data ID part is the same for every frame of an ID: start from its register.
+    return crc8_j1850(payload[:crc_byte] + payload[crc_byte + 1 :], _data_id_crc(frame_id))
 
 
 @functools.lru_cache(maxsize=4096)

@@ -116,14 +116,12 @@ class VirtualHub(Hub):
 
     def _left(self, client: _Client) -> None:
         self._end_grant(client)
-        self.self_released.discard(client)
         self.participants.pop(client, None)
         self.waiting.pop(client, None)  # frames it sent before leaving are still delivered
         self.mailboxes.pop(client, None)
 
     def _stop_participating(self, client: _Client) -> None:
         self._end_grant(client)
-        self.self_released.discard(client)
         self.participants.pop(client, None)
         self.waiting.pop(client, None)
         mail = self.mailboxes.pop(client, None)
@@ -149,11 +147,10 @@ class VirtualHub(Hub):
                 if client not in self.participants:
                     continue
                 _k, _f, _l, _r, count, deadline = wire.HEADER.unpack_from(chunk, offset)
-                self.self_released.discard(client)  # blocks now, whatever it went on to
-                if client is self.granted:
-                    self._end_grant(client)
-                elif self.granted is not None:  # a node joining: not before the horizon
+                if self.granted is not None and client is not self.granted:
+                    # A node joining: not before the horizon.
                     deadline = max(deadline, self.grant_horizon)
+                self._end_grant(client)  # it blocks now, whatever it went on to
                 # Records it has not read yet will wake it anyway: it is still running.
                 if count == client.records_out & _COUNT_MASK:
                     self.waiting[client] = deadline
@@ -190,8 +187,9 @@ class VirtualHub(Hub):
 
     # -- grants ----------------------------------------------------------------------------
     def _end_grant(self, client: _Client) -> None:
-        """``client``'s grant (if it has one) is over: what others sent meanwhile counts as
-        sent at the time it got to."""
+        """``client`` blocks or leaves: it no longer runs on by itself, and its grant (if it
+        has one) is over — what others sent meanwhile counts as sent at the time it got to."""
+        self.self_released.discard(client)
         if client is not self.granted:
             return
         self.granted = None
@@ -259,13 +257,13 @@ class VirtualHub(Hub):
         and bus order; True when there were any. (Frames sent at ``deadline`` by a
         participant that went on to it wait: those released then must not see them.)"""
         now = self.time
-        ready = [p for p in self.pending if p[0] < deadline or p[0] <= now]
+        ready: list[Pending] = []
+        later: list[Pending] = []
+        for p in self.pending:
+            (ready if p[0] < deadline or p[0] <= now else later).append(p)
         if not ready:
             return False
-        if len(ready) == len(self.pending):
-            self.pending = []
-        else:
-            self.pending = [p for p in self.pending if not (p[0] < deadline or p[0] <= now)]
+        self.pending = later
         ready.sort(key=lambda p: (p[0], p[1]))
         self._deliver(ready)
         return True
