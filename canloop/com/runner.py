@@ -3,13 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import cProfile
 import json
 import logging
-import os
 import signal
 import sys
-import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -25,6 +22,7 @@ from canloop.com.secoc import KeyFileError, default_keyring
 from canloop.embedded.interface import EmbeddedBus
 from canloop.faults import FaultEngine, FaultPlan, FaultPlanError, bus_arbitrates, install
 from canloop.lifeline import die_with_parent
+from canloop.profiling import run_profiled
 
 AppFactory = Callable[[Matrix, argparse.Namespace], Application | None]
 
@@ -117,7 +115,7 @@ def run_node(node_name: str, app_factory: AppFactory, args: argparse.Namespace) 
         node = Node(node_name, matrix, node_bus, clock, app=app)
         signal.signal(signal.SIGTERM, node.request_stop)
         signal.signal(signal.SIGINT, node.request_stop)
-        _run_profiled(node, args.duration, node_name)
+        run_profiled(node_name, lambda: node.run(args.duration))
         if args.stats_out is not None:
             stats = node.stats()
             if engine is not None:
@@ -126,22 +124,3 @@ def run_node(node_name: str, app_factory: AppFactory, args: argparse.Namespace) 
     finally:
         bus.shutdown()
     return 0
-
-
-PROFILE_DIR_ENV = "CANLOOP_PROFILE_DIR"
-
-
-def _run_profiled(node: Node, duration: float | None, node_name: str) -> None:
-    """``node.run``, under cProfile when ``CANLOOP_PROFILE_DIR`` is set (a developer's
-    tool: ``CANLOOP_PROFILE_DIR=/tmp/p canloop run catchup`` leaves one NODE.prof each,
-    for ``python -m pstats``); start-up and imports stay out of the profile."""
-    folder = os.environ.get(PROFILE_DIR_ENV)
-    if not folder:
-        node.run(duration)
-        return
-    profile = cProfile.Profile(time.process_time)  # CPU time: waiting for the hub is free
-    try:
-        profile.runcall(node.run, duration)
-    finally:
-        Path(folder).mkdir(parents=True, exist_ok=True)
-        profile.dump_stats(str(Path(folder) / f"{node_name}.prof"))

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from canloop.embedded import paths, wire
+from canloop.profiling import run_profiled
 
 log = logging.getLogger("canloop.hub")
 
@@ -538,7 +539,7 @@ def run(
     if ready_fd is not None:
         os.write(ready_fd, f"READY {os.getpid()}\n".encode())
         os.close(ready_fd)
-    hub.serve()
+    run_profiled(f"HUB-{name}", hub.serve)
 
 
 def main(argv: list[str] | None = None) -> int:
