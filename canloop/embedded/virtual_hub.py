@@ -44,7 +44,7 @@ import os
 import time
 
 from canloop.embedded import wire
-from canloop.embedded.hub import Hub, _Client, _frame_key
+from canloop.embedded.hub import Hub, _Client
 from canloop.frame_bits import ERROR_FRAME_BITS, classic_frame_bits, frame_bits
 
 log = logging.getLogger("canloop.hub")
@@ -55,7 +55,10 @@ _UNBOUNDED = 1 << 62  # participants must never lose a frame: that would break d
 _COUNT_MASK = 0xFFFFFFFF
 GRANTS_ENV = "CANLOOP_VIRTUAL_GRANTS"  # "0": release every deadline through the hub
 
-Pending = tuple[float, tuple[int, int, str, int, int], bytearray, "_Client"]
+# (send time, (arbitration priority, extended, sender name, sender id, sequence), record,
+# sender, acceptance key or None for an error frame). Tuples sort in delivery order as they
+# are: the sequence makes every key unique, so the comparison never reaches the record.
+Pending = tuple[float, tuple[int, int, str, int, int], bytearray, "_Client", int | None]
 
 
 class VirtualHub(Hub):
@@ -73,8 +76,8 @@ class VirtualHub(Hub):
         # Frames for a waiting participant, handed over with its release: one wake per
         # deadline instead of one per delivery (most of the lockstep's cost).
         self.mailboxes: dict[_Client, list[bytes | bytearray]] = {}
-        # (send time, (arbitration priority, sender name, sender id, sequence), record, sender)
         self.pending: list[Pending] = []
+        self._pending_latest = -math.inf  # the latest send time in ``pending``
         # The timing model's bus: the frame on the wire (end time, frame) and when it is free.
         self.on_wire: tuple[float, Pending] | None = None
         # The participant running on a grant (see the module docstring), its horizon, the
@@ -176,14 +179,23 @@ class VirtualHub(Hub):
                 return
 
     def _add_pending(self, sent: float, record: bytearray, sender: _Client) -> None:
+        """Queue a frame sent at ``sent``, stamped now: its stamp is its send time (the
+        timing model restamps it with its end of frame)."""
+        arbitration_id = int.from_bytes(record[4:8], "little")
+        flags = record[1]
+        extended = flags & wire.FLAG_EXTENDED
         key = (
-            *arbitration_key(int.from_bytes(record[4:8], "little"), record[1] & wire.FLAG_EXTENDED),
+            *arbitration_key(arbitration_id, extended),
             sender.name,
             sender.client_id,
             self._sequence,
         )
         self._sequence += 1
-        self.pending.append((sent, key, record, sender))
+        # None: an error frame, which every receiver gets (as hub._frame_key says).
+        accept_key = None if flags & wire.FLAG_ERROR else wire.filter_key(arbitration_id, extended)
+        wire.STAMP.pack_into(record, wire.TIMESTAMP_OFFSET, sent)
+        self.pending.append((sent, key, record, sender, accept_key))
+        self._pending_latest = max(self._pending_latest, sent)
 
     # -- grants ----------------------------------------------------------------------------
     def _end_grant(self, client: _Client) -> None:
@@ -257,14 +269,20 @@ class VirtualHub(Hub):
         and bus order; True when there were any. (Frames sent at ``deadline`` by a
         participant that went on to it wait: those released then must not see them.)"""
         now = self.time
-        ready: list[Pending] = []
-        later: list[Pending] = []
-        for p in self.pending:
-            (ready if p[0] < deadline or p[0] <= now else later).append(p)
-        if not ready:
-            return False
-        self.pending = later
-        ready.sort(key=lambda p: (p[0], p[1]))
+        latest = self._pending_latest
+        if latest < deadline or latest <= now:  # the common case: all of them
+            ready, self.pending = self.pending, []
+            self._pending_latest = -math.inf
+        else:  # a granted participant's frames from a step it went on to stay
+            ready = []
+            later: list[Pending] = []
+            for p in self.pending:
+                (ready if p[0] < deadline or p[0] <= now else later).append(p)
+            if not ready:
+                return False
+            self.pending = later
+            self._pending_latest = max(p[0] for p in later)
+        ready.sort()  # time, then bus order (see Pending)
         self._deliver(ready)
         return True
 
@@ -276,14 +294,16 @@ class VirtualHub(Hub):
             # Arbitration among every frame waiting when the bus falls idle: lowest ID wins.
             winner = min(self.pending, key=lambda p: p[1])
             self.pending.remove(winner)
+            self._pending_latest = max((p[0] for p in self.pending), default=-math.inf)
             start = max(self.time, self.bus_free_at)
             self.on_wire = (start + self._duration(winner[2]), winner)
         if self.on_wire is None or self.on_wire[0] > deadline:
             return False
-        end, (_sent, key, record, sender) = self.on_wire
+        end, (_sent, key, record, sender, accept_key) = self.on_wire
         self.on_wire = None
         self.time = self.bus_free_at = end
-        self._deliver([(end, key, record, sender)])  # stamped at its end, as a controller does
+        wire.STAMP.pack_into(record, wire.TIMESTAMP_OFFSET, end)  # its end, as a controller does
+        self._deliver([(end, key, record, sender, accept_key)])
         return True
 
     def _duration(self, record: bytes | bytearray) -> float:
@@ -292,21 +312,17 @@ class VirtualHub(Hub):
     def _deliver(self, batch: list[Pending]) -> None:
         """Frames that have just been on the bus, in bus order, stamped with the time they
         were sent (the timing model: their end of frame), to every receiver."""
-        for sent, _key, record, _sender in batch:
-            wire.STAMP.pack_into(record, wire.TIMESTAMP_OFFSET, sent)
         self.frames_forwarded += len(batch)
-        records = [record for _sent, _key, record, _sender in batch]
-        senders = [sender for _sent, _key, _record, sender in batch]
-        keys: list[int | None] | None = None
+        records = [p[2] for p in batch]
+        senders = [p[3] for p in batch]
+        keys = [p[4] for p in batch]
         # Once per batch and receiver, not per frame and receiver: with every node, the
         # recorder and the bench on the bus this loop runs for each frame several times.
         for receiver in self._receivers:
             accept = receiver.accept
-            if accept is not None and keys is None:
-                keys = [_frame_key(record) for record in records]
             if receiver.receive_own and receiver in senders:
                 parts = self._parts_with_echo(receiver, records, senders, keys)
-            elif accept is None or keys is None:
+            elif accept is None:
                 parts = [r for r, s in zip(records, senders, strict=True) if s is not receiver]
             else:
                 parts = [
@@ -328,18 +344,18 @@ class VirtualHub(Hub):
         receiver: _Client,
         records: list[bytearray],
         senders: list[_Client],
-        keys: list[int | None] | None,
+        keys: list[int | None],
     ) -> list[bytes | bytearray]:
         """The batch for a receiver that sent some of it and wants its own frames back
         (flagged as echoes, unfiltered), in bus order. ``keys``: the records' acceptance
-        keys (None when the receiver has no filter)."""
+        keys."""
         parts: list[bytes | bytearray] = []
         for k, (record, sender) in enumerate(zip(records, senders, strict=True)):
             if sender is receiver:
                 echo = bytearray(record)
                 echo[1] |= wire.FLAG_ECHO
                 parts.append(echo)
-            elif keys is None or receiver.accepts(keys[k]):
+            elif receiver.accepts(keys[k]):
                 parts.append(record)
         return parts
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from bench.env.sensors import WorldObject
 from bench.env.urban.route import EgoRoute
@@ -27,15 +27,20 @@ class Vehicle:
     angle: float  # degrees, SUMO convention
     length: float  # m
     speed: float  # m/s
+    # Derived once: the ENV asks each vehicle for them several times a step (radar, lead,
+    # lane), for some twenty vehicles every 50 ms.
+    east: float = field(init=False, repr=False, compare=False)  # cos of the heading to +x
+    _rear: tuple[float, float] = field(init=False, repr=False, compare=False)
 
-    @property
-    def east(self) -> float:
-        """Cosine of the heading to +x."""
-        return math.sin(math.radians(self.angle))
+    def __post_init__(self) -> None:
+        a = math.radians(self.angle)
+        sin_a = math.sin(a)
+        object.__setattr__(self, "east", sin_a)
+        rear = (self.x - self.length * sin_a, self.y - self.length * math.cos(a))
+        object.__setattr__(self, "_rear", rear)
 
     def rear(self) -> tuple[float, float]:
-        a = math.radians(self.angle)
-        return self.x - self.length * math.sin(a), self.y - self.length * math.cos(a)
+        return self._rear
 
 
 def world_object(v: Vehicle, route: EgoRoute) -> WorldObject:

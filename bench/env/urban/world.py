@@ -114,6 +114,9 @@ class UrbanWorld:
         self._shown: dict[str, str] = {}
         self.ego_station = EGO_START_STATION
         self.route_complete = False
+        self._steps = 0  # simulation steps taken: what the vehicle cache is valid for
+        self._vehicles: list[Vehicle] = []
+        self._vehicles_step = -1
         self.red_light_violation: StopLine | None = None  # latched: the first one
         self.collision = False  # latched
         self.teleports = 0
@@ -162,6 +165,7 @@ class UrbanWorld:
         if self._replay:  # the state of the coming step, as SUMO's own programs do
             self._show_replayed_signals(self.sim_time)
         libsumo.simulationStep()
+        self._steps += 1
         self.teleports += libsumo.simulation.getStartingTeleportNumber()
         if EGO_ID in libsumo.simulation.getCollidingVehiclesIDList():
             self.collision = True
@@ -257,9 +261,14 @@ class UrbanWorld:
 
     # -- queries ---------------------------------------------------------------------------
     def vehicles(self) -> list[Vehicle]:
-        """SUMO's vehicles within ``SENSOR_RANGE`` of the ego (none once it has left)."""
+        """SUMO's vehicles within ``SENSOR_RANGE`` of the ego (none once it has left).
+
+        Read from SUMO once per simulation step (its subscription results change only
+        then): the radar, the lead and the lane queries of one ENV step share them."""
         if self.route_complete:
             return []
+        if self._vehicles_step == self._steps:
+            return list(self._vehicles)
         found = []
         for vid, var in libsumo.vehicle.getContextSubscriptionResults(EGO_ID).items():
             if vid == EGO_ID:
@@ -268,7 +277,8 @@ class UrbanWorld:
             found.append(
                 Vehicle(vid, x, y, var[tc.VAR_ANGLE], var[tc.VAR_LENGTH], var[tc.VAR_SPEED])
             )
-        return found
+        self._vehicles, self._vehicles_step = found, self._steps
+        return list(found)
 
     def objects(self) -> list[WorldObject]:
         """Radar targets: every vehicle around the ego, its face nearest the ego."""
