@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -18,6 +19,7 @@ from typing import Any
 
 import can
 
+from bench.cpu_meter import CpuMeter
 from bench.processes import ProcessSpec
 from bench.recorder import BackgroundRecorder, ListeningRecorder
 from bench.sequencer import ScenarioSequencer, Timing
@@ -47,6 +49,7 @@ class RunResult:
     never_heard: tuple[str, ...] = ()  # nodes whose heartbeat never arrived
     clock: str = "real"
     run_wall_time: float | None = None  # wall-clock seconds the RUN window took
+    run_cpu: dict[str, float] = field(default_factory=dict)  # CPU s per process in RUN
     ended_by: str | None = None  # how RUN ended (bench.sequencer.ENDED_BY_*), None: never ran
 
     @property
@@ -55,6 +58,13 @@ class RunResult:
         if self.run_window is None or not self.run_wall_time:
             return None
         return (self.run_window[1] - self.run_window[0]) / self.run_wall_time
+
+    @property
+    def run_cores_busy(self) -> float | None:
+        """CPU seconds of every measured process per wall second of RUN (see bench.cpu_meter)."""
+        if not self.run_cpu or not self.run_wall_time:
+            return None
+        return sum(self.run_cpu.values()) / self.run_wall_time
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -67,6 +77,8 @@ class RunResult:
             "clock": self.clock,
             "run_wall_time_s": self.run_wall_time,
             "realtime_factor": self.realtime_factor,
+            "run_cpu_s": self.run_cpu,
+            "run_cores_busy": self.run_cores_busy,
             "ended_by": self.ended_by,
             "nodes": self.nodes,
         }
@@ -240,6 +252,14 @@ def run_bench(
         node.taps.append(recorder)
     window: dict[str, float] = {}
     wall: dict[str, float] = {}
+    cpu = CpuMeter()
+
+    def pids() -> dict[str, int]:
+        found = {"BENCH": os.getpid()}
+        if isinstance(bus, EmbeddedBus) and bus.hub_pid:
+            found["HUB"] = bus.hub_pid
+        found.update((name, proc.pid) for name, proc in supervisor.processes.items())
+        return found
 
     def watch_control(msg: can.Message) -> None:
         # The run window in bus time, from the bench's own BENCH_Control frames.
@@ -249,9 +269,11 @@ def run_bench(
         if state == ScenarioState.RUN and "start" not in window:
             window["start"] = msg.timestamp
             wall["start"] = time.monotonic()  # measurement only: how fast the clock ran
+            cpu.start(pids())
         if state == ScenarioState.STOP and "start" in window and "end" not in window:
             window["end"] = msg.timestamp
             wall["end"] = time.monotonic()
+            cpu.stop()
 
     node.taps.append(watch_control)
     stalled: str | None = None
@@ -283,6 +305,7 @@ def run_bench(
         tuple(n for n in names if node.rx.latest(f"{n}_Heartbeat") is None),
         clock="virtual" if virtual else "real",
         run_wall_time=wall["end"] - wall["start"] if "end" in wall else None,
+        run_cpu=cpu.seconds,
         ended_by=sequencer.phase.ended_by,
     )
     (run_dir / "summary.json").write_text(json.dumps(result.summary(), indent=2, default=str))

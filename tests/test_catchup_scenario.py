@@ -9,6 +9,7 @@ its period, no fallback, every periodic message within 5 % of its DBC rate.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -44,6 +45,10 @@ def test_run_produces_trace_summary_and_report(catchup) -> None:  # type: ignore
     assert "t=" in result.stdout  # progress while running
     for name, record in summary["nodes"].items():
         assert record["exit_code"] == 0, (name, record["events"])
+    # CPU in RUN for every process of the run: the bench, the hub and each node.
+    assert set(summary["run_cpu_s"]) == {"BENCH", "HUB", *summary["nodes"]}, summary["run_cpu_s"]
+    assert all(seconds > 0.0 for seconds in summary["run_cpu_s"].values()), summary["run_cpu_s"]
+    assert 0.0 < summary["run_cores_busy"] <= os.cpu_count(), summary["run_cores_busy"]
 
 
 @pytest.mark.slow

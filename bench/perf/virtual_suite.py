@@ -8,6 +8,10 @@ measuring it checks the bench keeps up). Urban's real-time baseline runs the fir
 the route only: the full route takes four minutes of wall time. Process start-up (imports,
 DBC parsing, MPC build, SUMO network: the same in both modes) is reported separately as the
 whole command's wall time.
+
+Each scenario also gets the CPU its processes spend in RUN (``RunResult.run_cpu``): the
+budget the factor has to fit in, since ``CORES`` cores give ``CORES`` core-seconds per wall
+second to the nodes, the hub and the bench together (see :mod:`bench.cpu_meter`).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
+from bench.cpu_meter import CORES
 from bench.perf.report import Row
 from bench.run import RunResult, run_bench
 from bench.scenarios import SCENARIOS
@@ -52,6 +57,48 @@ def _run(
     if not result.ok:
         raise RuntimeError(f"{name} in {clock} time failed: {result.aborted}")
     return result, total
+
+
+def _cpu_rows(
+    label: str, virtual: list[RunResult], real: RunResult, run_time: float, target: float
+) -> tuple[list[Row], dict[str, Any]]:
+    """CPU of every process in RUN against the budget a factor of ``target`` leaves; the
+    baseline is the real-time run's CPU, scaled to ``run_time`` s of RUN (urban's real-time
+    run covers only the first minute)."""
+    budget = run_time / target * CORES
+    real_run = real.run_window[1] - real.run_window[0] if real.run_window else 0.0
+    real_cpu = sum(real.run_cpu.values()) * run_time / real_run if real_run else 0.0
+    totals = [sum(r.run_cpu.values()) for r in virtual]
+    busy = [r.run_cores_busy or 0.0 for r in virtual]
+    rows = [
+        Row(
+            "vtime",
+            f"  {label} CPU of all processes in RUN",
+            "core-s",
+            statistics.median(totals),
+            real_cpu or None,
+            "real time, same RUN length",
+            False,
+            f"<= {budget:.1f} ({target:.0f}x)",
+            statistics.median(totals) <= budget,
+        ),
+        Row(
+            "vtime",
+            f"  {label} cores busy in RUN",
+            "cores",
+            statistics.median(busy),
+            None,
+            "-",
+            True,
+            f"of {CORES}",
+            None,
+        ),
+    ]
+    names = sorted({name for r in virtual for name in r.run_cpu})
+    per_process = {
+        name: statistics.median(r.run_cpu.get(name, 0.0) for r in virtual) for name in names
+    }
+    return rows, {f"{label}_run_cpu_s": per_process, f"{label}_cpu_budget_s": budget}
 
 
 def run(quick: bool = False) -> tuple[list[Row], dict[str, Any]]:
@@ -98,6 +145,10 @@ def run(quick: bool = False) -> tuple[list[Row], dict[str, Any]]:
             None,
         ),
     ]
+    cpu_rows, cpu_details = _cpu_rows(
+        "catch-up", [r for r, _ in virtual], real, run_time, TARGET_FACTOR
+    )
+    rows += cpu_rows
     urban_rows, urban_details = _urban(quick)
     rows += urban_rows
     details = {
@@ -108,6 +159,7 @@ def run(quick: bool = False) -> tuple[list[Row], dict[str, Any]]:
         "timing_model_factor": timed.realtime_factor,
         "real_factor": real_factor,
         "real_total_wall_s": real_total,
+        **cpu_details,
         **urban_details,
     }
     return rows, details
@@ -135,7 +187,13 @@ def _urban(quick: bool) -> tuple[list[Row], dict[str, Any]]:
             factor >= URBAN_TARGET_FACTOR,
         )
     ]
+    route = statistics.median(r.run_window[1] - r.run_window[0] for r, _ in virtual if r.run_window)
+    cpu_rows, cpu_details = _cpu_rows(
+        "urban", [r for r, _ in virtual], real, route, URBAN_TARGET_FACTOR
+    )
+    rows += cpu_rows
     details = {
+        **cpu_details,
         "urban_virtual_factors": factors,
         "urban_virtual_run_s": [
             r.run_window[1] - r.run_window[0] for r, _ in virtual if r.run_window is not None
