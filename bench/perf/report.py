@@ -32,16 +32,19 @@ class Row:
 
 
 def format_table(rows: Iterable[Row]) -> str:
+    rows = list(rows)
+    labels = [f"{r.metric} [{r.unit}]" for r in rows]
+    width = max([34, *map(len, labels)])  # long metric names keep the columns aligned
     lines = [
-        f"{'suite':<6} {'metric':<34} {'canloop':>11} {'baseline':>11} {'x better':>8}  "
+        f"{'suite':<6} {'metric':<{width}} {'canloop':>11} {'baseline':>11} {'x better':>8}  "
         f"{'target':<18} met"
     ]
-    for r in rows:
+    for r, label in zip(rows, labels, strict=True):
         base = f"{r.baseline:.4g}" if r.baseline is not None else "-"
         ratio = f"{r.ratio:.1f}" if r.ratio is not None else "-"
         met = {True: "yes", False: "NO", None: "-"}[r.met]
         lines.append(
-            f"{r.suite:<6} {r.metric + ' [' + r.unit + ']':<34} {r.value:>11.4g} "
+            f"{r.suite:<6} {label:<{width}} {r.value:>11.4g} "
             f"{base:>11} {ratio:>8}  {r.target:<18} {met}"
         )
     return "\n".join(lines)
