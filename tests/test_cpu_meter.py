@@ -48,7 +48,7 @@ def test_counts_the_cpu_a_process_spends_between_start_and_stop() -> None:
             proc.kill()
             proc.wait()
     # What it burnt before start() is not counted.
-    assert BURN - 0.02 <= seconds["BURNER"] < BURN + 0.2, seconds
+    assert BURN - 0.05 <= seconds["BURNER"] < BURN + 0.2, seconds  # /proc counts in ticks
     assert seconds["SLEEPER"] < 0.05, seconds
     assert meter.total == seconds["BURNER"] + seconds["SLEEPER"]
 
