@@ -187,17 +187,15 @@ def _urban(quick: bool) -> tuple[list[Row], dict[str, Any]]:
             factor >= URBAN_TARGET_FACTOR,
         )
     ]
-    route = statistics.median(r.run_window[1] - r.run_window[0] for r, _ in virtual if r.run_window)
+    run_lengths = [r.run_window[1] - r.run_window[0] for r, _ in virtual if r.run_window]
     cpu_rows, cpu_details = _cpu_rows(
-        "urban", [r for r, _ in virtual], real, route, URBAN_TARGET_FACTOR
+        "urban", [r for r, _ in virtual], real, statistics.median(run_lengths), URBAN_TARGET_FACTOR
     )
     rows += cpu_rows
     details = {
         **cpu_details,
         "urban_virtual_factors": factors,
-        "urban_virtual_run_s": [
-            r.run_window[1] - r.run_window[0] for r, _ in virtual if r.run_window is not None
-        ],
+        "urban_virtual_run_s": run_lengths,
         "urban_real_factor": real.realtime_factor,
     }
     return rows, details

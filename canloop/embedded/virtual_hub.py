@@ -44,7 +44,7 @@ import os
 import time
 
 from canloop.embedded import wire
-from canloop.embedded.hub import Hub, _Client
+from canloop.embedded.hub import Hub, _Client, _frame_key
 from canloop.frame_bits import ERROR_FRAME_BITS, classic_frame_bits, frame_bits
 
 log = logging.getLogger("canloop.hub")
@@ -77,7 +77,6 @@ class VirtualHub(Hub):
         # deadline instead of one per delivery (most of the lockstep's cost).
         self.mailboxes: dict[_Client, list[bytes | bytearray]] = {}
         self.pending: list[Pending] = []
-        self._pending_latest = -math.inf  # the latest send time in ``pending``
         # The timing model's bus: the frame on the wire (end time, frame) and when it is free.
         self.on_wire: tuple[float, Pending] | None = None
         # The participant running on a grant (see the module docstring), its horizon, the
@@ -181,21 +180,15 @@ class VirtualHub(Hub):
     def _add_pending(self, sent: float, record: bytearray, sender: _Client) -> None:
         """Queue a frame sent at ``sent``, stamped now: its stamp is its send time (the
         timing model restamps it with its end of frame)."""
-        arbitration_id = int.from_bytes(record[4:8], "little")
-        flags = record[1]
-        extended = flags & wire.FLAG_EXTENDED
         key = (
-            *arbitration_key(arbitration_id, extended),
+            *arbitration_key(int.from_bytes(record[4:8], "little"), record[1] & wire.FLAG_EXTENDED),
             sender.name,
             sender.client_id,
             self._sequence,
         )
         self._sequence += 1
-        # None: an error frame, which every receiver gets (as hub._frame_key says).
-        accept_key = None if flags & wire.FLAG_ERROR else wire.filter_key(arbitration_id, extended)
         wire.STAMP.pack_into(record, wire.TIMESTAMP_OFFSET, sent)
-        self.pending.append((sent, key, record, sender, accept_key))
-        self._pending_latest = max(self._pending_latest, sent)
+        self.pending.append((sent, key, record, sender, _frame_key(record)))
 
     # -- grants ----------------------------------------------------------------------------
     def _end_grant(self, client: _Client) -> None:
@@ -269,19 +262,13 @@ class VirtualHub(Hub):
         and bus order; True when there were any. (Frames sent at ``deadline`` by a
         participant that went on to it wait: those released then must not see them.)"""
         now = self.time
-        latest = self._pending_latest
-        if latest < deadline or latest <= now:  # the common case: all of them
-            ready, self.pending = self.pending, []
-            self._pending_latest = -math.inf
-        else:  # a granted participant's frames from a step it went on to stay
-            ready = []
-            later: list[Pending] = []
-            for p in self.pending:
-                (ready if p[0] < deadline or p[0] <= now else later).append(p)
-            if not ready:
-                return False
-            self.pending = later
-            self._pending_latest = max(p[0] for p in later)
+        ready: list[Pending] = []
+        later: list[Pending] = []
+        for p in self.pending:
+            (ready if p[0] < deadline or p[0] <= now else later).append(p)
+        if not ready:
+            return False
+        self.pending = later
         ready.sort()  # time, then bus order (see Pending)
         self._deliver(ready)
         return True
@@ -294,7 +281,6 @@ class VirtualHub(Hub):
             # Arbitration among every frame waiting when the bus falls idle: lowest ID wins.
             winner = min(self.pending, key=lambda p: p[1])
             self.pending.remove(winner)
-            self._pending_latest = max((p[0] for p in self.pending), default=-math.inf)
             start = max(self.time, self.bus_free_at)
             self.on_wire = (start + self._duration(winner[2]), winner)
         if self.on_wire is None or self.on_wire[0] > deadline:
