@@ -70,7 +70,8 @@ def find_trace(folder: Path, name: str | None = None) -> Path:
 
 
 def run_window(frames: FrameArrays, decoded: DecodedTrace) -> tuple[float, float]:
-    """RUN start to STOP from BENCH_Control; the whole trace where it has none."""
+    """RUN start to its end (READOUT or STOP) from BENCH_Control; the whole trace where it
+    has none."""
     t = frames.timestamp
     start, end = float(t.min()), float(t.max())
     control = decoded.messages.get(CONTROL_MESSAGE)
@@ -79,7 +80,7 @@ def run_window(frames: FrameArrays, decoded: DecodedTrace) -> tuple[float, float
         running = np.flatnonzero(state == ScenarioState.RUN)
         if len(running):
             start = float(control.t[running[0]])
-            stops = np.flatnonzero((state == ScenarioState.STOP) & (control.t > start))
+            stops = np.flatnonzero((state != ScenarioState.RUN) & (control.t > start))
             end = float(control.t[stops[0]]) if len(stops) else end
     return start, end
 

@@ -32,6 +32,7 @@ from canloop.argtypes import positive_float
 from canloop.busspec import DEFAULT_BUS_SPEC, BusSpecError, parse_bus_spec
 from canloop.com.matrix import Matrix, MatrixError
 from canloop.com.rx import Receiver
+from canloop.diag.readout import format_readout
 from canloop.faults import FaultPlan
 
 DEMO_SCENARIO = "catchup"
@@ -203,6 +204,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     print_summary(judged.metrics, judged.verdicts)
     result = judged.result
+    print(f"\n{format_readout(result.diagnostics)}")
     if result.realtime_factor is not None:
         print(
             f"\nRUN took {result.run_wall_time:.1f} s of wall time: "
@@ -223,6 +225,8 @@ def report_failure(judged: JudgedRun, bus: str, wait: float) -> None:
         )
     else:
         print(f"canloop run: FAILED — {result.aborted}", file=sys.stderr)
+    if result.diagnostics:
+        print(format_readout(result.diagnostics), file=sys.stderr)
     for name, record in result.nodes.items():
         print(
             f"  node {name}: exit code {record['exit_code']}; log {result.run_dir / 'logs'}/"

@@ -23,12 +23,15 @@ from bench.harness.cpu_meter import CpuMeter
 from bench.harness.recorder import BackgroundRecorder, ListeningRecorder, deepen_receive_queue
 from bench.harness.sequencer import ScenarioSequencer, Timing
 from bench.harness.supervisor import Supervisor
-from bench.scenarios.processes import ProcessSpec
+from bench.scenarios.processes import RESTBUS, ProcessSpec
 from canloop.busspec import BusSpec, BusSpecError, open_bus, parse_bus_spec
 from canloop.clock import Clock, RealTimeClock, VirtualClock
 from canloop.com.matrix import Matrix, acceptance_filters
 from canloop.com.node import Node, ScenarioState
 from canloop.com.rx import Receiver
+from canloop.diag import ecu as diag_ecu
+from canloop.diag.description import load as load_description
+from canloop.diag.readout import FaultMemoryReadout
 from canloop.embedded.interface import EmbeddedBus, VirtualTimeStallError
 from canloop.embedded.wire import ClockMode
 
@@ -53,6 +56,9 @@ class RunResult:
     ended_by: str | None = (
         None  # how RUN ended (bench.harness.sequencer.ENDED_BY_*), None: never ran
     )
+    #: each ECU's fault memory as the bench read it over UDS after RUN
+    #: (canloop.diag.readout; empty: no ECU to read, or the run never reached READOUT)
+    diagnostics: dict[str, Any] = field(default_factory=dict)
 
     @property
     def realtime_factor(self) -> float | None:
@@ -83,6 +89,7 @@ class RunResult:
             "run_cores_busy": self.run_cores_busy,
             "ended_by": self.ended_by,
             "nodes": self.nodes,
+            "diagnostics": self.diagnostics,
         }
 
     @property
@@ -163,6 +170,32 @@ def check_bus_free(bus: can.BusABC, spec: BusSpec, matrix: Matrix, nodes: tuple[
                 f"{spec}: {name} is already on the bus, so another run (or a node left over "
                 "from one) is using it; stop it or give this run its own bus"
             )
+
+
+def readout_for(
+    processes: tuple[ProcessSpec, ...],
+    wait_for: tuple[str, ...],
+    send: Callable[[can.Message], None],
+) -> FaultMemoryReadout | None:
+    """The fault-memory readout of every ECU in the run that has a diagnostic description:
+    the nodes the bench starts (not their restbus stand-ins, which are not the ECU) and the
+    external ones it waits for (a real ECU answers the same requests)."""
+    names = [p.name for p in processes if p.supervised and p.module != RESTBUS]
+    ecus = [n for n in (*names, *wait_for) if diag_ecu.has_description(n)]
+    if not ecus:
+        return None
+    return FaultMemoryReadout([load_description(n) for n in ecus], send)
+
+
+def readout_summary(readout: FaultMemoryReadout | None) -> dict[str, Any]:
+    if readout is None or not readout.started:
+        return {}
+    took = (
+        None
+        if readout.finished_at is None or readout.started_at is None
+        else readout.finished_at - readout.started_at
+    )
+    return {"readout_s": took, "ecus": readout.summary()}
 
 
 def run_bench(
@@ -250,10 +283,17 @@ def run_bench(
     ]
     node = Node("BENCH", matrix, bus, node_clock, app=sequencer, receives=watched)
     sequencer.on_finished = node.request_stop
+    readout = sequencer.readout = readout_for(processes, wait_for, node.transmit)
+    if readout is not None:
+        node.attach_diagnostics(readout)
     control = matrix.get("BENCH_Control")
     if isinstance(recorder, ListeningRecorder):
-        # What the bench acts on, and its own BENCH_Control back (the run window, below).
-        bus.set_filters(acceptance_filters([*watched, control]))
+        # What the bench acts on, its own BENCH_Control back (the run window, below) and the
+        # ECUs' diagnostic replies.
+        filters = acceptance_filters([*watched, control]) or []
+        if readout is not None:
+            filters += [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in readout.ids]
+        bus.set_filters(filters)
     else:
         node.taps.append(recorder)
     window: dict[str, float] = {}
@@ -276,7 +316,8 @@ def run_bench(
             window["start"] = msg.timestamp
             wall["start"] = time.monotonic()  # measurement only: how fast the clock ran
             cpu.start(pids())
-        if state == ScenarioState.STOP and "start" in window and "end" not in window:
+        # RUN ends where READOUT (or, without one, STOP) begins.
+        if state != ScenarioState.RUN and "start" in window and "end" not in window:
             window["end"] = msg.timestamp
             wall["end"] = time.monotonic()
             cpu.stop()
@@ -316,6 +357,7 @@ def run_bench(
         run_wall_time=wall["end"] - wall["start"] if "end" in wall else None,
         run_cpu=cpu.seconds,
         ended_by=sequencer.phase.ended_by,
+        diagnostics=readout_summary(readout),
     )
     (run_dir / "summary.json").write_text(json.dumps(result.summary(), indent=2, default=str))
     return result

@@ -60,6 +60,7 @@ from canloop.busspec import BusSpecError, open_bus, parse_bus_spec
 from canloop.com.matrix import Matrix, MatrixError
 from canloop.com.node import CONTROL_MESSAGE, NodeState, Outputs, ScenarioState
 from canloop.com.tester import BusTester, ExpectationError
+from canloop.diag.readout import format_readout
 
 DEFAULT_KEEP = Path("traces") / "failed-tests"
 #: Where the DUT factory finds a node's process when none is given: the demo scenario's.
@@ -399,7 +400,8 @@ def _text_report(run: ScenarioRun) -> str:
         f"scenario {run.scenario.name} on {run.bus_spec}; run window {run.result.run_window}; "
         f"ok {run.result.ok}; aborted {run.result.aborted}\n\nrates from t={start:.3f} s\n"
         f"{format_rate_table(rows)}\n\nbus load {load.mean_percent:.1f} % mean, "
-        f"{load.peak_percent:.1f} % in the busiest second (exact stuffing)\n"
+        f"{load.peak_percent:.1f} % in the busiest second (exact stuffing)\n\n"
+        f"{format_readout(run.result.diagnostics)}\n"
     )
 
 

@@ -41,9 +41,14 @@ class NodeState(enum.IntEnum):
 
 
 class ScenarioState(enum.IntEnum):
+    """Values of ``BENCH_Control.ScenarioState``. READOUT (after RUN, before STOP: the bench
+    reads the ECUs' fault memory while every node keeps running) has the next free value, so
+    that STOP keeps its value on a bench with real ECUs."""
+
     INIT = 0
     RUN = 1
     STOP = 2
+    READOUT = 3
 
 
 # What an application returns from a step: message name -> signals, or for a multiplexed

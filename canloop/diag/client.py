@@ -18,7 +18,7 @@ from udsoncan.client import Client
 from udsoncan.connections import PythonIsoTpConnection
 
 from canloop.diag.description import DiagDescription, load
-from canloop.diag.port import ISOTP_PARAMS
+from canloop.diag.isotp_link import ISOTP_PARAMS
 from canloop.diag.tester import udsoncan_config
 
 

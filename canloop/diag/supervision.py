@@ -2,7 +2,10 @@
 
 A DTC's ``check`` (dbc/diag/<ecu>.toml) names what reports it:
 
-- ``timeout:MSG`` — COM's receive timeout: failed while MSG is missing or timed out;
+- ``timeout:MSG`` — COM's receive timeout: failed while MSG (any instance of a multiplexed
+  one) is missing or timed out, as the node's own state judges it
+  (``Receiver.invalid_messages``); not tested where COM does not supervise MSG (a message
+  this node's configuration does not expect, e.g. SPaT in a scenario without signals);
 - ``crc:MSG``, ``counter:MSG``, ``length:MSG``, ``range:MSG``, ``secoc:MSG`` — COM's receive
   checks: failed in a cycle in which a frame of MSG was rejected for that reason, passed in
   one in which MSG was accepted and none was rejected, not tested otherwise;
@@ -50,6 +53,7 @@ class Supervision:
         self.cycles += 1
         rx = self.receiver()
         app = self.app_checks(now)
+        invalid = set(rx.invalid_messages(now))
         accepted: dict[str, int] = {}  # frames accepted so far, per message (all instances)
         for (name, _), snap in rx.snapshots.items():
             accepted[name] = accepted.get(name, 0) + snap.count
@@ -57,7 +61,7 @@ class Supervision:
             kind, _, message = dtc.check.partition(":")
             result: bool | None
             if kind == "timeout":
-                result = not rx.valid(message, now)
+                result = (message in invalid) if message in rx.timeouts else None
             elif kind in RECEIVE_CHECKS:
                 failures = rx.failures.get((message, kind), 0)
                 before = self._seen.get((message, kind), 0)
