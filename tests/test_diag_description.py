@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from canloop.com.matrix import Matrix
+from canloop.com.node import CONTROL_MESSAGE
 from canloop.diag import description as diag_description
 from canloop.diag.description import DiagDescriptionError
 
@@ -84,3 +85,21 @@ def test_a_bad_file_names_the_key_and_the_problem(tmp_path: Path, text: str, mes
 def test_a_missing_description_says_so(tmp_path: Path) -> None:
     with pytest.raises(DiagDescriptionError, match="no such diagnostic description"):
         diag_description.load("NOPE", tmp_path)
+
+
+@pytest.mark.parametrize("ecu", ECUS)
+def test_every_receive_check_of_every_received_message_is_a_dtc(ecu: str, matrix: Matrix) -> None:
+    """What COM checks on a message the ECU receives (its DBC receivers) has a DTC: the
+    timeout of a cyclic one, its length and ranges, its E2E CRC and counter, its MAC. The
+    bench's own BENCH_Control is the tester's, not a vehicle signal: no DTC."""
+    checks = {dtc.check for dtc in diag_description.load(ecu).dtcs.values()}
+    expected = set()
+    for spec in matrix.received_by(ecu):
+        if spec.name == CONTROL_MESSAGE:
+            continue
+        kinds = ["length", "range"]
+        kinds += ["timeout"] if spec.cycle_time else []
+        kinds += ["crc", "counter"] if spec.e2e else []
+        kinds += ["secoc"] if spec.secoc is not None else []
+        expected |= {f"{kind}:{spec.name}" for kind in kinds}
+    assert sorted(expected - checks) == []

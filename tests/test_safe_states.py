@@ -53,6 +53,38 @@ SPEED_JUMP = {"kind": "set", "message": "PLANT_VehicleState", "start": 26, "end"
               "params": {"signal": "VehicleSpeed", "offset": -5.0}}  # fmt: skip
 BUS_OFF = {"kind": "bus_off", "node": "MAB", "start": 50, "end": 51}
 RUN_TIME = 54.0
+#: The DTC each fault sets, read from the fault memory after the run: (ecu, check, first
+#: failure within s of the fault's start, occurrences over the whole run). Supervision
+#: reports every 100 ms and fails on the second failed report; a timeout first has to
+#: elapse (30-150 ms), and a message whose frames COM rejects (CRC, counter) also times
+#: out, which is why a timeout DTC counts the CRC and counter windows too.
+#: ``None`` for the time: the DTC first failed in an earlier window (its snapshot is of that
+#: one); the occurrence count shows this fault set it again.
+DTCS: dict[str, tuple[str, str, float | None, int | None]] = {
+    "EPC_Lead timeout": ("MAB", "timeout:EPC_Lead", 0.4, None),
+    "EPC_Lead bad CRC": ("MAB", "crc:EPC_Lead", 0.3, 1),
+    "EPC_Lead stuck counter": ("MAB", "counter:EPC_Lead", 0.3, 1),
+    "EPC_Lead negative speed": ("MAB", "plausibility:lead", 0.3, None),
+    "PLANT_VehicleState timeout": ("MAB", "timeout:PLANT_VehicleState", 0.3, 3),
+    "PLANT_VehicleState wrong checksum": ("MAB", "crc:PLANT_VehicleState", 0.3, 1),
+    "PLANT_VehicleState skipping counter": ("MAB", "counter:PLANT_VehicleState", 0.3, 1),
+    "ENV_RadarObject timeout (EPC: lead unknown)": ("EPC", "timeout:ENV_RadarObject", 0.5, 1),
+    # At the EPC: 17 s, the CRC window (20 s; its counter window passes its longer timeout)
+    # and this one; at the MAB: 17, 20 and 23 s, and not this one.
+    "PLANT_VehicleState lost at the EPC only": ("EPC", "timeout:PLANT_VehicleState", None, 3),
+    "EPC_RoutePlan timeout": ("MAB", "timeout:EPC_RoutePlan", 0.5, 1),
+    "ENV_V2VForecast timeout (degraded only)": ("EPC", "timeout:ENV_V2VForecast", 0.5, 1),
+    "EPC_LeadForecast timeout (degraded only)": ("MAB", "timeout:EPC_LeadForecast", 0.5, 1),
+}
+#: Set by the faults without being theirs alone: the MAB's fallback (every safe state), the
+#: EPC's view of PLANT_VehicleState's CRC and counter windows, the PLANT's of the bus-off MAB.
+ALSO_SET = {
+    ("MAB", "fallback"),
+    ("EPC", "crc:PLANT_VehicleState"),
+    ("EPC", "counter:PLANT_VehicleState"),
+    ("PLANT", "timeout:MAB_LongCmd"),
+    ("PLANT", "timeout:MAB_SteerCmd"),
+}
 
 
 @pytest.fixture(scope="module")
@@ -126,3 +158,28 @@ def test_every_fault_did_what_the_plan_says(run: FaultRun) -> None:
     implausible = run.node("MAB")["stats"]["app"]["implausible"]
     assert implausible["lead speed out of range"] >= 9
     assert implausible["ego speed step"] >= 2
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(DTCS))
+def test_each_fault_sets_its_dtc_in_time_and_it_heals(run: FaultRun, name: str) -> None:
+    """Read over UDS after the run, as a tester would: the DTC's snapshot says when it first
+    failed, its status that it healed once the fault was over."""
+    fault = next(w[1] for w in WINDOWS if w[0] == name)
+    ecu, check, within, occurrences = DTCS[name]
+    start = run.at(fault["start"])
+    checks.assert_all(
+        fault_checks.dtc_recorded(
+            run.result.diagnostics, ecu, check, start=start, within=within, occurrences=occurrences
+        )
+    )
+
+
+@pytest.mark.slow
+def test_no_dtc_without_a_fault(run: FaultRun) -> None:
+    expected = {(ecu, check) for ecu, check, _, _ in DTCS.values()} | ALSO_SET
+    fault_checks.no_other_dtcs(run.result.diagnostics, expected).assert_ok()
+    bus_off = fault_checks.dtc_recorded(
+        run.result.diagnostics, "PLANT", "timeout:MAB_LongCmd", start=run.at(50), within=0.3
+    )
+    checks.assert_all(bus_off)

@@ -12,6 +12,9 @@ stop for, ``max_brake`` then.
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
 
 from bench.trace.checks import (
@@ -24,6 +27,7 @@ from bench.trace.checks import (
 )
 from bench.trace.trace import Trace
 from canloop.com.node import CONTROL_MESSAGE, ScenarioState
+from canloop.diag import description as diag_description
 from ecu_firmware.mab.longitudinal import LongConfig, bounded_deceleration
 
 STATUS = ("MAB_MpcStatus", "FallbackActive")
@@ -33,9 +37,11 @@ _EPS = 1e-6
 __all__ = [
     "FALLBACK_BRAKE",
     "assert_all",
+    "dtc_recorded",
     "first_time",
     "no_collision",
     "no_fallback",
+    "no_other_dtcs",
     "no_red_light_violation",
     "recovers_within",
     "run_start",
@@ -134,3 +140,98 @@ def no_collision(trace: Trace) -> CheckResults:
 
 def no_red_light_violation(trace: Trace) -> CheckResult:
     return signal_bounds(trace, "ENV_GroundTruth", "RedLightViolation", high=0.0)
+
+
+# -- the fault memory, as the bench read it over UDS after RUN (RunResult.diagnostics) --------
+
+
+def _dtcs(diagnostics: dict[str, Any], ecu: str) -> list[dict[str, Any]]:
+    memory = diagnostics.get("ecus", {}).get(ecu)
+    if memory is None:
+        raise AssertionError(f"{ecu}: its fault memory was not read after the run")
+    if memory["error"]:
+        raise AssertionError(f"{ecu}: fault memory readout incomplete: {memory['error']}")
+    return list(memory["dtcs"])
+
+
+def dtc_recorded(
+    diagnostics: dict[str, Any],
+    ecu: str,
+    check: str,
+    *,
+    start: float,
+    within: float | None,
+    occurrences: int | None = None,
+) -> CheckResults:
+    """``ecu``'s fault memory holds the DTC behind ``check`` (e.g. ``timeout:EPC_Lead``): it
+    first failed at most ``within`` s after the fault at ``start`` (bus time; the DTC's
+    snapshot records when; ``None``: it first failed earlier, in another fault), it healed
+    by the end of the run (testFailed clear, confirmed kept) and, if given, it failed
+    ``occurrences`` times."""
+    dtc = diag_description.load(ecu).dtc_for(check)
+    if dtc is None:
+        raise AssertionError(f"{ecu}: no DTC for {check!r} in its diagnostic description")
+    subject = f"{ecu} {dtc.display} ({check})"
+    window = (start, start + (within or 0.0))
+    entry = next((d for d in _dtcs(diagnostics, ecu) if d["code"] == dtc.display), None)
+    if entry is None:
+        text = f"{subject}: not in the fault memory after a fault at t={start:.3f} s"
+        return CheckResults([CheckResult("DTC set", subject, False, math.inf, "set", text, window)])
+    results = []
+    if within is not None:
+        first = entry["snapshot"].get("bench_time", math.nan)
+        latency = first - start
+        results.append(
+            CheckResult(
+                "DTC set",
+                subject,
+                -_EPS <= latency <= within + _EPS,
+                latency,
+                f"<= {within:g} s",
+                f"{subject}: first failed {latency:.3f} s after the fault at t={start:.3f} s "
+                f"(allowed {within:g} s)",
+                window,
+                first,
+            )
+        )
+    healed = "testFailed" not in entry["flags"] and "confirmedDTC" in entry["flags"]
+    results.append(
+        CheckResult(
+            "DTC healed",
+            subject,
+            healed,
+            float(int(entry["status"], 16)),
+            "testFailed clear, confirmedDTC set",
+            f"{subject}: status {entry['status']} ({', '.join(entry['flags'])}) at the end",
+            window,
+        )
+    )
+    if occurrences is not None:
+        results.append(
+            CheckResult(
+                "DTC occurrences",
+                subject,
+                entry["occurrences"] == occurrences,
+                float(entry["occurrences"]),
+                f"== {occurrences}",
+                f"{subject}: failed {entry['occurrences']} times, expected {occurrences}",
+                window,
+            )
+        )
+    return CheckResults(results)
+
+
+def no_other_dtcs(diagnostics: dict[str, Any], expected: set[tuple[str, str]]) -> CheckResult:
+    """No ECU's fault memory holds a DTC beyond ``expected`` ((ecu, check) pairs)."""
+    codes = set()
+    for ecu, check in expected:
+        dtc = diag_description.load(ecu).dtc_for(check)
+        codes.add((ecu, dtc.display if dtc else check))
+    extra = [
+        f"{ecu} {d['code']} {d['meaning']}"
+        for ecu in diagnostics.get("ecus", {})
+        for d in _dtcs(diagnostics, ecu)
+        if (ecu, d["code"]) not in codes
+    ]
+    text = "no DTC but the expected ones" if not extra else "unexpected DTCs: " + "; ".join(extra)
+    return CheckResult("DTCs", "fault memory", not extra, float(len(extra)), "0", text, (0.0, 0.0))
