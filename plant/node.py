@@ -105,6 +105,12 @@ class PlantApp:
         self.stale_requests = 0
         self.rejected_commands = 0  # forged, replayed or stale (MAC / freshness) frames
         self._warned_at = -float("inf")
+        self._coasting: bool | None = None  # this step's safe state; None: not yet in RUN
+
+    def diagnostic_checks(self, now: float) -> dict[str, bool]:
+        """The PLANT's own monitor for its fault memory (dbc/diag/plant.toml): True while it
+        coasts in its safe state for want of a valid command; untested outside RUN."""
+        return {} if self._coasting is None else {"fallback": self._coasting}
 
     def stats(self) -> dict[str, int]:
         return {"stale_requests": self.stale_requests, "rejected_commands": self.rejected_commands}
@@ -130,6 +136,7 @@ class PlantApp:
             requests, fresh = decode_requests(rx, now)
             if not fresh:
                 self.stale_requests += 1
+            self._coasting = not fresh
             if self.model_time is None:
                 self.model_time = now - STEP
             steps = min(MAX_CATCH_UP_STEPS, max(1, round((now - self.model_time) / STEP)))

@@ -84,6 +84,7 @@ ALSO_SET = {
     ("EPC", "counter:PLANT_VehicleState"),
     ("PLANT", "timeout:MAB_LongCmd"),
     ("PLANT", "timeout:MAB_SteerCmd"),
+    ("PLANT", "fallback"),
 }
 
 
@@ -179,7 +180,9 @@ def test_each_fault_sets_its_dtc_in_time_and_it_heals(run: FaultRun, name: str) 
 def test_no_dtc_without_a_fault(run: FaultRun) -> None:
     expected = {(ecu, check) for ecu, check, _, _ in DTCS.values()} | ALSO_SET
     fault_checks.no_other_dtcs(run.result.diagnostics, expected).assert_ok()
-    bus_off = fault_checks.dtc_recorded(
-        run.result.diagnostics, "PLANT", "timeout:MAB_LongCmd", start=run.at(50), within=0.3
-    )
-    checks.assert_all(bus_off)
+    for check in ("timeout:MAB_LongCmd", "fallback"):  # the bus-off MAB, seen by the PLANT
+        checks.assert_all(
+            fault_checks.dtc_recorded(
+                run.result.diagnostics, "PLANT", check, start=run.at(50), within=0.3
+            )
+        )
