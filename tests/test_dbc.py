@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
+from canloop import DEFAULT_DBC
 from canloop.com.matrix import Matrix, MatrixError, frame_bits_worst_case, nominal_bus_load
 
 # message -> (sender, receivers, cycle ms, signals) as the foundation issue binds them
@@ -174,3 +177,31 @@ def test_crc_must_be_a_whole_byte(tmp_path) -> None:  # type: ignore[no-untyped-
     )
     with pytest.raises(MatrixError, match="whole byte"):
         Matrix.load(dbc)
+
+
+def test_diagnostic_messages_stay_out_of_com(tmp_path: Path) -> None:
+    """A DiagRequest/DiagResponse message is listed apart and checked: no signals, 8 bytes,
+    11-bit, one sender, an ID of its own."""
+    matrix = Matrix.load()
+    names = {d.name for d in matrix.diagnostic}
+    assert len(names) == 7 and not names & {s.name for s in matrix.messages}
+    text = DEFAULT_DBC.read_text()
+    cases = {
+        "has signals": text.replace(
+            "BO_ 2016 BENCH_DiagReqMAB: 8 BENCH\n",
+            'BO_ 2016 BENCH_DiagReqMAB: 8 BENCH\n SG_ Payload : 0|8@1+ (1,0) [0|255] "" MAB\n',
+        ),
+        "must be an 8-byte frame": text.replace(
+            "BO_ 2016 BENCH_DiagReqMAB: 8 BENCH", "BO_ 2016 BENCH_DiagReqMAB: 4 BENCH"
+        ),
+        "marked both DiagRequest and DiagResponse": text.replace(
+            'BA_ "DiagResponse" BO_ 2024 1;',
+            'BA_ "DiagResponse" BO_ 2024 1;\nBA_ "DiagRequest" BO_ 2024 1;',
+        ),
+    }
+    for expected, broken in cases.items():
+        path = tmp_path / "broken.dbc"
+        path.write_text(broken)
+        with pytest.raises(MatrixError, match=expected) as info:
+            Matrix.load(path)
+        assert "\n" not in str(info.value)

@@ -90,13 +90,42 @@ def parse_dot(source: str) -> Dot:
     return dot
 
 
+def is_diagnostic(message: cantools.database.can.Message) -> bool:
+    attributes = message.dbc.attributes if message.dbc is not None else {}
+    return any(
+        name in attributes and attributes[name].value == 1
+        for name in ("DiagRequest", "DiagResponse")
+    )
+
+
+def receivers(
+    message: cantools.database.can.Message, db: cantools.database.can.Database
+) -> set[str]:
+    """A message's receivers: its signals' in the DBC; a diagnostic message has none, so by
+    the DBC's diagnostic convention (its bus comment): a physical request goes to its
+    DiagEcu, the functional one to every ECU that responds, a response to the testers."""
+    if not is_diagnostic(message):
+        return set(message.receivers)
+    attributes = message.dbc.attributes  # type: ignore[union-attr]
+    responders = {
+        m.senders[0]
+        for m in db.messages
+        if is_diagnostic(m) and "DiagResponse" in m.dbc.attributes  # type: ignore[union-attr]
+    }
+    testers = {m.senders[0] for m in db.messages if is_diagnostic(m)} - responders
+    if "DiagResponse" in attributes:
+        return testers
+    ecu = attributes["DiagEcu"].value if "DiagEcu" in attributes else ""
+    return {ecu} if ecu else responders
+
+
 def dbc_triples(db: cantools.database.can.Database) -> set[tuple[str, str, str]]:
     """(sender, message, receiver) for every message of the DBC."""
     return {
         (sender, m.name, receiver)
         for m in db.messages
         for sender in m.senders
-        for receiver in m.receivers
+        for receiver in receivers(m, db)
         if receiver != sender
     }
 
@@ -148,6 +177,9 @@ def test_every_row_gives_the_id_cycle_time_and_protection_of_its_message(
         row = rows[message.name]
         signals = {s.name: s for s in message.signals}
         assert int(row.id_text, 16) == message.frame_id and len(row.id_text) == 5
+        if is_diagnostic(message):
+            assert (row.cycle, row.marks) == ("event", "UDS"), message.name
+            continue
         mux = next((s for s in message.signals if s.is_multiplexer), None)
         burst = f" ×{int(mux.maximum) + 1}" if mux is not None else ""
         assert row.cycle == f"{message.cycle_time} ms{burst}", message.name
@@ -161,6 +193,7 @@ def test_every_row_gives_the_id_cycle_time_and_protection_of_its_message(
         assert row.marks == " ".join(marks), message.name
     assert rows["MAB_LongCmd"].marks == "E2E SecOC 20b"  # the reading above is the right one
     assert rows["ENV_RadarObject"].cycle == "50 ms ×6"
+    assert rows["MAB_DiagResp"].id_text == "0x7E8"
 
 
 def test_ground_truth_alone_is_dashed_and_heartbeats_share_one_box(fresh_dot: str) -> None:

@@ -103,3 +103,17 @@ def test_every_receive_check_of_every_received_message_is_a_dtc(ecu: str, matrix
         kinds += ["secoc"] if spec.secoc is not None else []
         expected |= {f"{kind}:{spec.name}" for kind in kinds}
     assert sorted(expected - checks) == []
+
+
+@pytest.mark.parametrize("ecu", ECUS)
+def test_the_dbc_declares_each_ecus_diagnostic_ids(ecu: str, matrix: Matrix) -> None:
+    """The request/response IDs of the description are the DBC's diagnostic messages (so
+    trace readers and rate checks know their frames), the tester (BENCH) sends the requests
+    and the ECU its responses; the functional request is one for all."""
+    description = diag_description.load(ecu)
+    request, response = matrix.diagnostic_of(ecu)
+    assert (request.frame_id, request.sender) == (description.request_id, "BENCH")
+    assert (response.frame_id, response.sender) == (description.response_id, ecu)
+    (functional,) = [d for d in matrix.diagnostic if d.request and d.ecu is None]
+    assert functional.frame_id == description.functional_id
+    assert not matrix.diagnostic_ids & {s.frame_id for s in matrix.messages}

@@ -5,7 +5,9 @@ its ID, cycle time and protection) and from there to each of its receivers, so o
 broadcast reads as one fan-out. Messages with the same sender and the same receivers share
 one box; the nodes' heartbeats (``<node>_Heartbeat``, all to the same receivers) share
 another, each sender's arrow pointing at its own row. Ground truth, which no ECU may
-receive, is dashed.
+receive, is dashed. The diagnostic channel (UDS on ISO-TP: the tester's requests, each ECU's
+responses; :attr:`Matrix.diagnostic`) is dotted, and left out of the flow order: it is a
+side channel, not the data flow the picture reads along.
 
 Pure: a :class:`~canloop.com.matrix.Matrix` in, DOT source out, every list in a fixed
 order (nodes by :func:`flow_order`, ties by name; boxes and arrows by frame ID; colours by
@@ -65,6 +67,7 @@ class MessageRow:
     mac_bits: int | None
     ground_truth: bool
     load_percent: float
+    diagnostic: bool = False
 
     @property
     def id_text(self) -> str:
@@ -86,6 +89,8 @@ class MessageRow:
             marks.append(f"SecOC {self.mac_bits}b")
         if self.ground_truth:
             marks.append("ground truth")
+        if self.diagnostic:
+            marks.append("UDS")
         return tuple(marks)
 
 
@@ -101,6 +106,10 @@ class MessageBox:
     @property
     def ground_truth(self) -> bool:
         return all(row.ground_truth for row in self.rows)
+
+    @property
+    def diagnostic(self) -> bool:
+        return all(row.diagnostic for row in self.rows)
 
 
 @dataclass(frozen=True)
@@ -170,7 +179,8 @@ def network_graph(matrix: Matrix) -> NetworkGraph:
     """The picture's content: nodes in flow order, boxes by their lowest ID."""
     load_rows, total = nominal_bus_load(matrix)
     load = {row.name: row.load_percent for row in load_rows}
-    rows = [_row(spec, load.get(spec.name, 0.0)) for spec in matrix.messages]
+    com_rows = [_row(spec, load.get(spec.name, 0.0)) for spec in matrix.messages]
+    rows = com_rows + _diagnostic_rows(matrix)
     names = sorted(set(matrix.nodes) | {n for row in rows for n in (*row.senders, *row.receivers)})
     comments = {node.name: str(node.comment or "") for node in matrix.db.nodes}
     tx: dict[str, float] = defaultdict(float)
@@ -180,7 +190,7 @@ def network_graph(matrix: Matrix) -> NetworkGraph:
             tx[sender] += row.load_percent
             sends[sender] += 1
     colours = {name: _PALETTE[i % len(_PALETTE)] for i, name in enumerate(names)}
-    pairs = Counter((s, r) for row in rows for s in row.senders for r in row.receivers)
+    pairs = Counter((s, r) for row in com_rows for s in row.senders for r in row.receivers)
     nodes = tuple(
         Node(name, comments.get(name, ""), sends[name], tx[name], *colours[name])
         for name in flow_order(names, pairs)
@@ -221,18 +231,43 @@ def _row(spec: MessageSpec, load_percent: float) -> MessageRow:
     )
 
 
+def _diagnostic_rows(matrix: Matrix) -> list[MessageRow]:
+    """The diagnostic messages as rows: a physical request to its ECU, the functional one to
+    every ECU that answers, a response to every tester that asks."""
+    testers = tuple(sorted({d.sender for d in matrix.diagnostic if d.request}))
+    ecus = tuple(sorted({d.sender for d in matrix.diagnostic if not d.request}))
+    return [
+        MessageRow(
+            name=d.name,
+            frame_id=d.frame_id,
+            is_extended_id=False,
+            senders=(d.sender,),
+            receivers=((d.ecu,) if d.ecu else ecus) if d.request else testers,
+            cycle_ms=None,
+            frames_per_cycle=1,
+            e2e=False,
+            mac_bits=None,
+            ground_truth=False,
+            load_percent=0.0,
+            diagnostic=True,
+        )
+        for d in matrix.diagnostic
+    ]
+
+
 def _boxes(rows: Iterable[MessageRow]) -> tuple[MessageBox, ...]:
     rows = sorted(rows, key=lambda r: (r.is_extended_id, r.frame_id))
     heartbeats = [r for r in rows if r.name in {f"{s}{HEARTBEAT_SUFFIX}" for s in r.senders}]
     if len(heartbeats) < 2 or len({r.receivers for r in heartbeats}) != 1:
         heartbeats = []  # drawn with the rest: one box would claim wrong receivers
-    groups: dict[tuple[tuple[str, ...], tuple[str, ...], bool], list[MessageRow]] = {}
+    groups: dict[tuple[tuple[str, ...], tuple[str, ...], bool, bool], list[MessageRow]] = {}
     for row in rows:
         if row not in heartbeats:
-            groups.setdefault((row.senders, row.receivers, row.ground_truth), []).append(row)
+            key = (row.senders, row.receivers, row.ground_truth, row.diagnostic)
+            groups.setdefault(key, []).append(row)
     boxes = [
         MessageBox(_box_key(members[0]), tuple(members), receivers, False)
-        for (_, receivers, _), members in groups.items()
+        for (_, receivers, _, _), members in groups.items()
     ]
     if heartbeats:
         boxes.append(MessageBox(HEARTBEAT_BOX, tuple(heartbeats), heartbeats[0].receivers, True))
@@ -301,6 +336,8 @@ def _digraph(graph: NetworkGraph, comment: str, dpi: int | None) -> graphviz.Dig
         attrs = {"color": _GROUND_TRUTH_STROKE if box.ground_truth else stroke}
         if box.ground_truth:
             attrs["style"] = "dashed"
+        if box.diagnostic:  # a side channel: thin and dotted, the control flow stands out
+            attrs["style"], attrs["penwidth"] = "dotted", "1.0"
         if arrow.upstream:
             attrs["dir"] = "back"
         if box.per_row_senders:  # heartbeats are housekeeping: thin, the control flow stands out
@@ -324,10 +361,15 @@ def _title(graph: NetworkGraph) -> str:
     )
     if truth_receivers:
         legend += f" Dashed: ground truth, to {escape(', '.join(truth_receivers))} only."
+    if any(row.diagnostic for row in rows):
+        legend += " Dotted: UDS diagnostics on ISO-TP, event driven."
+    com = sum(not row.diagnostic for row in rows)
+    diagnostic = len(rows) - com
+    also = f" and {diagnostic} diagnostic ones" if diagnostic else ""
     return (
         "<"
         f'<FONT POINT-SIZE="18"><B>{escape(graph.title)}</B></FONT><BR/>'
-        f'<FONT POINT-SIZE="13">{len(rows)} messages · CAN {graph.bitrate // 1000} '
+        f'<FONT POINT-SIZE="13">{com} messages{also} · CAN {graph.bitrate // 1000} '
         f"kbit/s · nominal bus load <B>{graph.load_percent:.1f} %</B> "
         "(DBC cycle times, worst-case bit stuffing)</FONT><BR/>"
         f'<FONT POINT-SIZE="11" COLOR="#444444">{legend}</FONT><BR/> '
@@ -366,7 +408,7 @@ def _box_label(box: MessageBox, nodes: Mapping[str, Node]) -> str:
             f'<TD ALIGN="LEFT">{marks}</TD></TR>'
         )
         cells[-1] = cells[-1].replace("<TD", f'<TD BGCOLOR="{fill}"')
-    style = ' STYLE="DASHED"' if box.ground_truth else ""
+    style = ' STYLE="DASHED"' if box.ground_truth else ' STYLE="DOTTED"' if box.diagnostic else ""
     return (
         f'<<TABLE BORDER="1" CELLBORDER="0" CELLSPACING="0" CELLPADDING="3" '
         f'COLOR="{border}"{style}>{"".join(cells)}</TABLE>>'

@@ -78,6 +78,7 @@ def summarise(
         "messages": rows,
         "length_mismatch": decoded.length_mismatch,
         "unknown_ids": {f"0x{k:X}": v for k, v in sorted(decoded.unknown_ids.items())},
+        "diagnostic_frames": decoded.diagnostic_frames,
         "bus_load_percent": exact.mean_percent,
         "peak_second_load_percent": exact.peak_percent,
         "peak_second_start": exact.peak_start,
@@ -109,6 +110,8 @@ def _print(path: Path, summary: dict[str, Any]) -> None:
     for name, count in summary["length_mismatch"].items():
         if not any(r["name"] == name for r in summary["messages"]):
             print(f"{name}: {count} frames with a length the DBC does not allow")
+    if summary["diagnostic_frames"]:
+        print(f"diagnostic (UDS on ISO-TP) frames: {summary['diagnostic_frames']}")
     unknown = summary["unknown_ids"]
     if unknown:
         shown = ", ".join(f"{k} ({v})" for k, v in list(unknown.items())[:12])

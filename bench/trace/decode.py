@@ -65,10 +65,15 @@ class TracePlan:
     """A DBC compiled for :func:`decode`; build once and reuse across traces."""
 
     messages: tuple[MessagePlan, ...]
+    #: the DBC's diagnostic (ISO-TP) frame IDs: known, counted, not decoded into signals
+    diagnostic_ids: tuple[int, ...] = ()
 
     @classmethod
     def from_matrix(cls, matrix: Matrix) -> TracePlan:
-        return cls(tuple(_message_plan(spec.message) for spec in matrix.messages))
+        return cls(
+            tuple(_message_plan(spec.message) for spec in matrix.messages),
+            tuple(sorted(matrix.diagnostic_ids)),
+        )
 
 
 @dataclass(frozen=True)
@@ -100,6 +105,7 @@ class DecodedTrace:
     unknown_ids: dict[int, int]  # id (EXTENDED_FLAG set for 29-bit) -> frames
     length_mismatch: dict[str, int]  # message -> frames whose length is not the DBC's
     unknown_mux: dict[str, int]  # message -> frames whose multiplexor value selects nothing
+    diagnostic_frames: int = 0  # ISO-TP frames of the DBC's diagnostic messages (no signals)
 
     def __getitem__(self, name: str) -> DecodedMessage:
         return self.messages[name]
@@ -109,13 +115,15 @@ def decode(frames: FrameArrays, matrix: Matrix | TracePlan) -> DecodedTrace:
     """Physical values of every DBC signal in ``frames``, as cantools' ``decode`` gives them.
 
     ``decode_choices=False, scaling=True``. Error and remote frames are skipped and counted;
-    frames of ids the DBC lacks, and frames whose length differs from the DBC's, are counted.
+    frames of ids the DBC lacks, and frames whose length differs from the DBC's, are counted;
+    so are the frames of its diagnostic messages, which carry ISO-TP, not signals.
     """
     plan = matrix if isinstance(matrix, TracePlan) else TracePlan.from_matrix(matrix)
     keys = frames.key
     usable = ~(frames.is_error | frames.is_remote)
     known = np.array([m.key for m in plan.messages], dtype=np.uint32)
-    unknown = usable & ~np.isin(keys, known)
+    diagnostic = usable & np.isin(keys, np.array(plan.diagnostic_ids, dtype=np.uint32))
+    unknown = usable & ~np.isin(keys, known) & ~diagnostic
     ids, counts = np.unique(keys[unknown], return_counts=True)
     decoded: dict[str, DecodedMessage] = {}
     mismatch: dict[str, int] = {}
@@ -137,6 +145,7 @@ def decode(frames: FrameArrays, matrix: Matrix | TracePlan) -> DecodedTrace:
         unknown_ids={int(i): int(c) for i, c in zip(ids, counts, strict=True)},
         length_mismatch=mismatch,
         unknown_mux=unknown_mux,
+        diagnostic_frames=int(np.count_nonzero(diagnostic)),
     )
 
 

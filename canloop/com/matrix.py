@@ -12,7 +12,11 @@ Conventions read from the DBC (documented in its bus comment):
 - a multiplexed message's multiplexor range ``[0|max]`` gives its instances, all sent once
   per cycle;
 - ``GenMsgCycleTime`` (ms) and ``GenMsgSendType`` give timing; ``GenSigStartValue`` initial
-  values.
+  values;
+- a message with ``DiagRequest`` or ``DiagResponse`` ``Yes`` is a diagnostic one (UDS on
+  ISO-TP, canloop.diag): no signals, event driven, ``DiagEcu`` naming the ECU a physical
+  request addresses. It is not a COM message: :attr:`Matrix.diagnostic` lists it, apart from
+  :attr:`Matrix.messages`, so nothing that encodes, decodes or schedules signals sees it.
 """
 
 from __future__ import annotations
@@ -37,6 +41,10 @@ from canloop.held_logs import held_logs
 COUNTER_SIGNAL = "Counter"
 CRC_SIGNAL = "CRC"
 _MAC_BITS = (8, 128)
+# Message attributes that mark the diagnostic channel's messages (module docstring).
+DIAG_REQUEST_ATTRIBUTE = "DiagRequest"
+DIAG_RESPONSE_ATTRIBUTE = "DiagResponse"
+DIAG_ECU_ATTRIBUTE = "DiagEcu"
 # Message attributes that configure E2E protection (docs/e2e.md).
 E2E_PROFILE_ATTRIBUTE = "E2EProfile"
 E2E_DATA_ID_ATTRIBUTE = "E2EDataID"
@@ -114,6 +122,18 @@ class MessageSpec:
 
 
 @dataclass(frozen=True)
+class DiagnosticMessage:
+    """A message of the diagnostic channel: its frames are ISO-TP segments of UDS requests
+    or responses, sent when a tester talks, never cyclically."""
+
+    name: str
+    frame_id: int
+    sender: str
+    request: bool  # False: a response
+    ecu: str | None  # the ECU whose diagnostics these are; None: the functional request
+
+
+@dataclass(frozen=True)
 class Matrix:
     db: cantools.database.can.Database
     path: Path | None
@@ -121,6 +141,7 @@ class Matrix:
     bitrate: int
     by_name: Mapping[str, MessageSpec] = field(repr=False)
     by_id: Mapping[int, MessageSpec] = field(repr=False)
+    diagnostic: tuple[DiagnosticMessage, ...] = ()
 
     @classmethod
     def load(cls, path: str | Path = DEFAULT_DBC) -> Matrix:
@@ -146,8 +167,17 @@ class Matrix:
     def from_database(cls, db: cantools.database.can.Database, path: Path | None = None) -> Matrix:
         where = str(path) if path else "DBC"
         definitions = getattr(db.dbc, "attribute_definitions", None) or {}
-        specs = tuple(_spec(message, where, definitions) for message in db.messages)
+        diagnostic = tuple(
+            d for d in (_diagnostic(m, definitions, where) for m in db.messages) if d is not None
+        )
+        diagnostic_names = {d.name for d in diagnostic}
+        specs = tuple(
+            _spec(message, where, definitions)
+            for message in db.messages
+            if message.name not in diagnostic_names
+        )
         _check_unique(specs, where)
+        _check_diagnostic_ids(specs, diagnostic, where)
         bitrate = 500_000
         attrs = getattr(db.dbc, "attributes", None) or {}
         if "Baudrate" in attrs:
@@ -159,7 +189,20 @@ class Matrix:
             bitrate=bitrate,
             by_name={s.name: s for s in specs},
             by_id={s.frame_id: s for s in specs},
+            diagnostic=diagnostic,
         )
+
+    @property
+    def diagnostic_ids(self) -> frozenset[int]:
+        return frozenset(d.frame_id for d in self.diagnostic)
+
+    def diagnostic_of(self, ecu: str) -> tuple[DiagnosticMessage, DiagnosticMessage]:
+        """The physical request and response messages of ``ecu``."""
+        request = next((d for d in self.diagnostic if d.request and d.ecu == ecu), None)
+        response = next((d for d in self.diagnostic if not d.request and d.ecu == ecu), None)
+        if request is None or response is None:
+            raise KeyError(f"{self.path or 'DBC'}: no diagnostic request and response for {ecu}")
+        return request, response
 
     @property
     def nodes(self) -> tuple[str, ...]:
@@ -217,6 +260,44 @@ def _check_unique(specs: Iterable[MessageSpec], where: str) -> None:
             raise MatrixError(f"{where}: two messages are named {spec.name}")
         by_id[key] = spec.name
         names.add(spec.name)
+
+
+def _diagnostic(
+    message: Message, definitions: AttributeDefinitions, where: str
+) -> DiagnosticMessage | None:
+    request = _attribute(message, DIAG_REQUEST_ATTRIBUTE, definitions, where) == "Yes"
+    response = _attribute(message, DIAG_RESPONSE_ATTRIBUTE, definitions, where) == "Yes"
+    if not request and not response:
+        return None
+    name = message.name
+    if request and response:
+        raise MatrixError(f"{where}: {name} is marked both DiagRequest and DiagResponse")
+    if message.signals:
+        raise MatrixError(
+            f"{where}: diagnostic message {name} has signals ({message.signals[0].name}, ...): "
+            "its frames are ISO-TP segments, with no DBC signals"
+        )
+    if message.is_extended_frame or message.length != 8:
+        raise MatrixError(
+            f"{where}: diagnostic message {name} must be an 8-byte frame with an 11-bit ID"
+        )
+    if len(message.senders) != 1:
+        raise MatrixError(f"{where}: diagnostic message {name} needs exactly one sender")
+    sender = message.senders[0]
+    ecu = str(_attribute(message, DIAG_ECU_ATTRIBUTE, definitions, where) or "") or None
+    return DiagnosticMessage(name, message.frame_id, sender, request, ecu if request else sender)
+
+
+def _check_diagnostic_ids(
+    specs: Iterable[MessageSpec], diagnostic: Iterable[DiagnosticMessage], where: str
+) -> None:
+    taken = {s.frame_id: s.name for s in specs if not s.is_extended_id}
+    for d in diagnostic:
+        if d.frame_id in taken:
+            raise MatrixError(
+                f"{where}: {taken[d.frame_id]} and {d.name} have the same frame ID 0x{d.frame_id:X}"
+            )
+        taken[d.frame_id] = d.name
 
 
 def _spec(message: Message, where: str, definitions: AttributeDefinitions) -> MessageSpec:
