@@ -45,6 +45,21 @@ AVAILABILITY_MASK = 0xFF  # all eight bits are supported
 CLEARED = NOT_COMPLETED_SINCE_CLEAR | NOT_COMPLETED_THIS_CYCLE
 FDC_MAX, FDC_MIN = 127, -128
 EXTENDED_DATA_SIZE = 2  # record 0x01: occurrence counter, aging counter
+STATUS_BITS = (
+    (TEST_FAILED, "testFailed"),
+    (FAILED_THIS_CYCLE, "testFailedThisOperationCycle"),
+    (PENDING, "pendingDTC"),
+    (CONFIRMED, "confirmedDTC"),
+    (NOT_COMPLETED_SINCE_CLEAR, "testNotCompletedSinceLastClear"),
+    (FAILED_SINCE_CLEAR, "testFailedSinceLastClear"),
+    (NOT_COMPLETED_THIS_CYCLE, "testNotCompletedThisOperationCycle"),
+    (WARNING_INDICATOR, "warningIndicatorRequested"),
+)
+
+
+def status_flags(status: int) -> list[str]:
+    """The ISO 14229-1 names of the bits set in a DTC status byte."""
+    return [name for bit, name in STATUS_BITS if status & bit]
 
 
 @dataclass
