@@ -5,12 +5,14 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import can
 
 from canloop.com.matrix import Matrix
-from canloop.com.node import ScenarioState
+from canloop.com.node import NodeState, ScenarioState
 from canloop.com.tester import BusTester
 from canloop.com.tx import TxState
 
@@ -105,3 +107,22 @@ def play_mab_inputs(tester: BusTester) -> None:
     for index in range(8):
         tester.set("EPC_LeadForecast", {"Valid": 0, "PointSpacing": 0.5}, mux=index)
     tester.set("ENV_LaneDetection", {"Quality": 3})
+
+
+@contextmanager
+def mab_on_the_bus(bus_name: str) -> Iterator[BusTester]:
+    """The MAB's own process on the embedded bus ``bus_name``, RUNNING on what
+    :func:`play_mab_inputs` sends: yields the started tester (the rest of the bus). After:
+    tester, process (its output printed) and bus stopped."""
+    bus = can.Bus(interface="canloop", channel=bus_name)
+    tester = BusTester("MAB", Matrix.load(), bus)
+    play_mab_inputs(tester)
+    tester.start()
+    proc = start_node("ecu_firmware.mab", bus_name)
+    try:
+        tester.expect("MAB_Heartbeat", {"NodeState": NodeState.RUNNING}, within=30.0)
+        yield tester
+    finally:
+        tester.stop()
+        print(stop(proc))
+        bus.shutdown()

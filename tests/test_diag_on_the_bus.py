@@ -13,13 +13,12 @@ import pytest
 from udsoncan.client import Client
 from udsoncan.services import CommunicationControl, ECUReset
 
-from canloop.com.matrix import Matrix
 from canloop.com.node import NodeState
 from canloop.com.tester import BusTester
 from canloop.diag import description as diag_description
 from canloop.diag.client import uds_client
 from tests import timing
-from tests.nodes import MAB_CRUISE, play_mab_inputs, start_node, stop
+from tests.nodes import MAB_CRUISE, mab_on_the_bus
 
 pytestmark = pytest.mark.realtime
 
@@ -30,26 +29,15 @@ REQUESTS = 200  # for the response-time figure
 
 @pytest.fixture(scope="module")
 def mab() -> Iterator[tuple[BusTester, str, Client]]:
-    matrix = Matrix.load()
     name = "tdiag" + np.random.default_rng().bytes(4).hex()
-    bus = can.Bus(interface="canloop", channel=name)
-    tester = BusTester("MAB", matrix, bus)
-    play_mab_inputs(tester)
-    tester.start()
-    proc = start_node("ecu_firmware.mab", name)
-    diag_bus = can.Bus(interface="canloop", channel=name)
-    # One reader per bus: the client's ISO-TP stack and the tests' listeners share it.
-    notifier = can.Notifier(diag_bus, [], timeout=0.01)
-    try:
-        tester.expect("MAB_Heartbeat", {"NodeState": NodeState.RUNNING}, within=30.0)
-        with uds_client(diag_bus, MAB, notifier) as client:
-            yield tester, name, client
-    finally:
-        tester.stop()
-        notifier.stop()
-        print(stop(proc))
-        diag_bus.shutdown()
-        bus.shutdown()
+    with mab_on_the_bus(name) as tester, can.Bus(interface="canloop", channel=name) as diag_bus:
+        # One reader per bus: the client's ISO-TP stack and the tests' listeners share it.
+        notifier = can.Notifier(diag_bus, [], timeout=0.01)
+        try:
+            with uds_client(diag_bus, MAB, notifier) as client:
+                yield tester, name, client
+        finally:
+            notifier.stop()
 
 
 def test_identification_and_live_data_in_one_multi_frame_reply(mab) -> None:  # type: ignore[no-untyped-def]

@@ -291,3 +291,38 @@ def test_dut_inputs_become_what_the_tester_sends(matrix: Matrix) -> None:
             _dut_process("GATEWAY", None, ())
     finally:
         bus.shutdown()
+
+
+def test_uds_factory_gives_connected_clients_sharing_one_notifier(
+    pytester: pytest.Pytester, pytestconfig: pytest.Config
+) -> None:
+    pytester.makepyfile(
+        """
+        import pytest
+        from udsoncan.exceptions import TimeoutException
+        from canloop.diag.description import load
+        from canloop.embedded.interface import OPEN_BUSES
+
+        CLIENTS = []
+
+        def test_plant_answers_and_the_mab_is_not_there(canloop_dut, canloop_uds):
+            canloop_dut("PLANT")
+            plant = canloop_uds("PLANT")
+            vin = plant.read_data_by_identifier_first(0xF190)
+            assert vin == load("PLANT").dids[0xF190].value
+            mab = canloop_uds(load("MAB").path, p2_timeout=0.1)
+            assert mab.config["p2_timeout"] == 0.1
+            with pytest.raises(TimeoutException):
+                mab.tester_present()
+            stacks = [c.conn.subconn.isotp_layer for c in (plant, mab)]
+            assert stacks[0].notifier is stacks[1].notifier and stacks[0].bus is stacks[1].bus
+            CLIENTS.extend([plant, mab, stacks[0].bus])
+
+        def test_they_were_closed_after_it():
+            *clients, bus = CLIENTS
+            assert not any(c.conn.is_open() for c in clients)
+            assert bus not in OPEN_BUSES
+        """
+    )
+    result = pytester.runpytest(*_plugin(pytestconfig))
+    result.assert_outcomes(passed=2)

@@ -12,6 +12,7 @@ from bench.cli import (
     compare,
     convert,
     dbc,
+    diag,
     hub,
     keys,
     process_replay,
@@ -40,6 +41,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         process_replay,
         report,
         dbc,
+        diag,
         hub,
         keys,
     ):

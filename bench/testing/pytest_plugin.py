@@ -17,6 +17,12 @@ Fixtures:
   canloop_dut           factory: ``tester = canloop_dut("MAB")`` starts the node's process as
                         the device under test and a started :class:`BusTester` playing the rest
                         of the bus; both are stopped after the test
+  canloop_uds           factory: ``client = canloop_uds("MAB")`` a connected udsoncan ``Client``
+                        for that ECU (a name of ``dbc/diag/``, a description file's ``Path``, or
+                        a ``DiagDescription``; keyword arguments override the client config)
+                        on this test's bus, configured from its diagnostic description
+                        (:func:`canloop.diag.client.uds_client`); the test's clients share one
+                        bus and one ``can.Notifier``, and all are closed after the test
 
 Marker ``scenario``: a whole-bench scenario test (real time, several processes); deselect with
 ``-m "not scenario"``.
@@ -36,13 +42,15 @@ import subprocess
 import time
 import uuid
 from collections.abc import Callable, Generator, Iterator, Mapping, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import can
 import pytest
+from udsoncan.client import Client
 
 from bench.harness.run import RunResult, new_run_dir, run_bench
 from bench.harness.sequencer import Timing
@@ -60,6 +68,8 @@ from canloop.busspec import BusSpecError, open_bus, parse_bus_spec
 from canloop.com.matrix import Matrix, MatrixError
 from canloop.com.node import CONTROL_MESSAGE, NodeState, Outputs, ScenarioState
 from canloop.com.tester import BusTester, ExpectationError
+from canloop.diag.client import uds_client
+from canloop.diag.description import DiagDescription, load, read
 
 DEFAULT_KEEP = Path("traces") / "failed-tests"
 #: Where the DUT factory finds a node's process when none is given: the demo scenario's.
@@ -347,6 +357,35 @@ def _stop_dut(dut: _Dut) -> None:
         end_process(dut.process, DUT_STOP_TIMEOUT)
         dut.log.close()
         dut.bus.shutdown()
+
+
+# -- diagnostics ------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def canloop_uds(canloop_bus_spec: str) -> Iterator[Callable[..., Client]]:
+    """Factory: ``canloop_uds(ecu, **config)`` a connected udsoncan Client for ``ecu`` (a
+    name under dbc/diag/, a description file's Path, or a DiagDescription) on this test's
+    bus. The bus is opened at the first call; its one Notifier feeds every client's ISO-TP
+    stack (a bus has one reader). Clients, Notifier and bus are closed after the test."""
+    with ExitStack() as stack:
+        shared: list[tuple[can.BusABC, can.Notifier]] = []
+
+        def connect(ecu: str | Path | DiagDescription, **config: Any) -> Client:
+            if isinstance(ecu, Path):
+                ecu = read(ecu)
+            description = ecu if isinstance(ecu, DiagDescription) else load(ecu)
+            if not shared:
+                spec = parse_bus_spec(canloop_bus_spec)
+                bus = open_bus(spec, **({"client_name": "UDS"} if spec.is_embedded else {}))
+                stack.callback(bus.shutdown)
+                notifier = can.Notifier(bus, [], timeout=0.01)
+                stack.callback(notifier.stop)
+                shared.append((bus, notifier))
+            bus, notifier = shared[0]
+            return stack.enter_context(uds_client(bus, description, notifier, **config))
+
+        yield connect
 
 
 # -- keeping the evidence of a failure --------------------------------------------------------

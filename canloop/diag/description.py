@@ -108,9 +108,15 @@ class Dtc:
     @property
     def display(self) -> str:
         """J2012 form, e.g. U3001-87."""
-        letters = "PCBU"
-        high = self.code >> 8
-        return f"{letters[high >> 14]}{(high >> 12) & 0x3}{high & 0xFFF:03X}-{self.code & 0xFF:02X}"
+        return j2012(self.code)
+
+
+def j2012(code: int) -> str:
+    """A 3-byte DTC in SAE J2012 form: the letter and four digits of its two high bytes, the
+    failure type byte after a dash (0xD00187 is U1001-87). Any ECU's DTC, described or not."""
+    letters = "PCBU"
+    high = code >> 8
+    return f"{letters[high >> 14]}{(high >> 12) & 0x3}{high & 0xFFF:03X}-{code & 0xFF:02X}"
 
 
 @dataclass(frozen=True)
