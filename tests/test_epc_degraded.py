@@ -15,6 +15,7 @@ from ecu_firmware.epc.degraded import (
     lead_or_unknown,
     plausible_speed,
     plausible_v2v,
+    radar_plausible,
     radar_usable,
 )
 from ecu_firmware.epc.fusion import LeadEstimate, LeadSource, RadarObject
@@ -36,6 +37,8 @@ def test_lead_is_unknown_without_ego_speed_or_full_radar() -> None:
     assert radar_usable(objects, 6)
     assert not radar_usable(objects[:5], 6)  # an instance timed out
     assert not radar_usable([RadarObject(30.0, 400.0, 0.0, True), *objects[1:]], 6)
+    assert not radar_plausible([RadarObject(30.0, 400.0, 0.0, True)])
+    assert radar_plausible([RadarObject(30.0, 400.0, 0.0, False)])  # no target: any value
     assert lead_or_unknown(LEAD, ego_ok=True, radar_ok=True) == LEAD
     unknown = lead_or_unknown(LEAD, ego_ok=False, radar_ok=True)
     assert unknown == LEAD_UNKNOWN and unknown.valid and unknown.source == LeadSource.NONE
@@ -102,3 +105,24 @@ def test_the_epc_node_says_unknown_when_its_radar_is_gone(matrix: Matrix) -> Non
     blind = app.step(0.2, rx)["EPC_Lead"]  # radar timed out (150 ms), ego speed fresh
     assert blind["Valid"] == 1.0 and blind["Source"] == float(LeadSource.NONE)
     assert blind["Distance"] == 0.0
+    assert app.diagnostic_checks(0.2) == {}  # radar gone: its timeout DTC says so, not this
+
+
+def test_the_epc_reports_an_implausible_radar_to_its_fault_memory(matrix: Matrix) -> None:
+    """plausibility:radar (dbc/diag/epc.toml): failed while a valid radar object moves faster
+    than a car can, passed while every instance is fresh and plausible."""
+    app = EpcApp(matrix, EpcConfig())
+    rx = Receiver(matrix, matrix.received_by("EPC"))
+    tx = TxState(matrix.sent_by(["PLANT", "ENV"]))
+    tx.update("PLANT_VehicleState", {"VehicleSpeed": 20.0})
+    assert app.diagnostic_checks(0.0) == {}  # not stepped yet: untested
+    for t, rate in ((0.0, 0.0), (0.05, -400.0), (0.1, -2.0)):
+        for index in range(6):
+            valid = index == 0
+            signals = {"Range": 30.0 if valid else 150.0, "Valid": float(valid)}
+            tx.update("ENV_RadarObject", {**signals, "RangeRate": rate if valid else 0.0}, index)
+        for name in ("PLANT_VehicleState", "ENV_RadarObject"):
+            for frame in tx.frames(name):
+                rx.feed(frame, t)
+        app.step(t, rx)
+        assert app.diagnostic_checks(t) == {"plausibility:radar": rate == -400.0}, t

@@ -25,6 +25,7 @@ from ecu_firmware.epc.degraded import (
     lead_or_unknown,
     plausible_speed,
     plausible_v2v,
+    radar_plausible,
     radar_usable,
 )
 from ecu_firmware.epc.fusion import (
@@ -192,11 +193,20 @@ class EpcApp:
         warm_up_fusion(config.fusion)
         # Calibratable over UDS (WriteDataByIdentifier, dbc/diag/epc.toml): read each step.
         self.calibration = {"gate_sigma": config.fusion.gate_sigma}
+        self._radar_plausible: bool | None = None  # last step's; None: radar not all fresh
+
+    def diagnostic_checks(self, now: float) -> dict[str, bool]:
+        """The EPC's own monitor for its fault memory (dbc/diag/epc.toml): True = failed.
+        Untested while not every radar instance is fresh (its timeout DTC tells that)."""
+        if self._radar_plausible is None:
+            return {}
+        return {"plausibility:radar": not self._radar_plausible}
 
     def reset(self) -> None:
         """ECUReset: tracks and signal memory start again."""
         self.track = None
         self.signal_memory = None
+        self._radar_plausible = None
 
     def step(self, now: float, rx: Receiver) -> Outputs:
         gate = self.calibration["gate_sigma"]
@@ -204,6 +214,8 @@ class EpcApp:
             self.config = replace(self.config, fusion=replace(self.config.fusion, gate_sigma=gate))
         inputs = decode_inputs(rx, now, self.radar_objects, self.v2v_frames, self.spat_events)
         # Failed inputs say "unknown", never "nothing there" (ecu_firmware/epc/degraded.py).
+        complete = len(inputs.radar) == self.radar_objects
+        self._radar_plausible = radar_plausible(inputs.radar) if complete else None
         ego = plausible_speed(inputs.ego_speed)
         inputs = replace(inputs, ego_speed=ego, v2v_points=plausible_v2v(inputs.v2v_points))
         self.track, out = compute(self.track, inputs, now, self.config)

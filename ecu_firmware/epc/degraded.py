@@ -55,11 +55,14 @@ def plausible_v2v(points: np.ndarray | None) -> np.ndarray | None:
     return points
 
 
+def radar_plausible(objects: list[RadarObject]) -> bool:
+    """No valid radar object moves faster relative to the ego than a car can."""
+    return all(abs(o.range_rate) <= MAX_RANGE_RATE for o in objects if o.valid)
+
+
 def radar_usable(objects: list[RadarObject], expected: int) -> bool:
     """Every radar instance fresh (the caller keeps fresh ones only) and plausible."""
-    return len(objects) == expected and all(
-        abs(o.range_rate) <= MAX_RANGE_RATE for o in objects if o.valid
-    )
+    return len(objects) == expected and radar_plausible(objects)
 
 
 def lead_or_unknown(lead: LeadEstimate, *, ego_ok: bool, radar_ok: bool) -> LeadEstimate:
