@@ -65,6 +65,9 @@ class ManualClock:
         pass
 
 
+START_PATIENCE = 600.0  # s a patient node waits at t = 0 for the others to join
+
+
 class VirtualClock:
     """Lockstep virtual time on the embedded bus: the hub is the time master.
 
@@ -72,11 +75,23 @@ class VirtualClock:
     frame to it; computing takes no virtual time. See :mod:`canloop.embedded.virtual_hub`.
     """
 
-    def __init__(self, bus: EmbeddedBus, stall_timeout: float | None = 60.0) -> None:
+    def __init__(
+        self,
+        bus: EmbeddedBus,
+        stall_timeout: float | None = 60.0,
+        *,
+        patient_at_start: bool = False,
+    ) -> None:
+        """``stall_timeout``: wall-clock seconds without progress before
+        :class:`~canloop.embedded.interface.VirtualTimeStallError`. ``patient_at_start``: not
+        while time still holds at 0 (a node, whose bench judges the start-up against its own
+        ``--wait`` and stops everyone if it runs out; the bench itself is not patient): then
+        :data:`START_PATIENCE`."""
         if bus.clock_mode != ClockMode.VIRTUAL:
             raise ValueError(f"{bus.channel_info} runs in real time (open it with clock=virtual)")
         self.bus = bus
         self.stall_timeout = stall_timeout
+        self.patient_at_start = patient_at_start
 
     def now(self) -> float:
         return self.bus.virtual_time
@@ -87,7 +102,12 @@ class VirtualClock:
         msg = bus.recv(timeout=0.0)  # frames already here come first
         if msg is not None:
             return msg
-        return self.bus.wait_virtual(deadline, self.stall_timeout)
+        # Time holds at 0 until every participant has joined: for a node, a slow start (four
+        # urban ENVs warming SUMO up at once took over 60 s on a busy machine) is not a hang.
+        # Still bounded: a node whose bench was killed before the start must not wait forever.
+        waiting_for_start = self.patient_at_start and self.bus.virtual_time == 0.0
+        patience = START_PATIENCE if waiting_for_start else self.stall_timeout
+        return self.bus.wait_virtual(deadline, patience)
 
     def leave(self) -> None:
         self.bus.leave_virtual_time()

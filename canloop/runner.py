@@ -112,7 +112,7 @@ def run_node(node_name: str, app_factory: AppFactory, args: argparse.Namespace) 
             ]
         )
         clock: Clock = (
-            VirtualClock(bus)
+            VirtualClock(bus, patient_at_start=True)
             if isinstance(bus, EmbeddedBus) and spec.is_virtual_time
             else RealTimeClock()
         )

@@ -597,3 +597,28 @@ def drain_now(bus: can.BusABC) -> list[can.Message]:
     while (msg := bus.recv(0.0)) is not None:
         frames.append(msg)
     return frames
+
+
+def test_a_node_waits_out_a_slow_start_that_the_bench_would_not(bus_name: str) -> None:
+    """At t = 0 a node's clock is patient (the bench judges the start-up): the node keeps
+    waiting past its 0.5 s stall timeout until the late participant joins, then time runs.
+    (Without ``patient_at_start`` the same wait raises VirtualTimeStallError: checked.)"""
+    node = participant(bus_name, "MAB", expect=2)
+    clock = VirtualClock(node, stall_timeout=0.5, patient_at_start=True)
+    late: list[EmbeddedBus] = []
+
+    def join_late() -> None:
+        time.sleep(1.5)  # the slow start being simulated, not a wait for a result
+        late.append(participant(bus_name, "ENV", expect=2))
+        late[0].leave_virtual_time()
+
+    joiner = threading.Thread(target=join_late)
+    started = time.monotonic()
+    joiner.start()
+    with closing(node):
+        assert clock.wait_for_frame(node, 1.0) is None
+        waited = time.monotonic() - started
+        assert clock.now() == 1.0 and waited >= 1.5, waited
+        joiner.join(10)
+    for bus in late:
+        bus.shutdown()
