@@ -66,6 +66,12 @@ GOOD_ECU = '[ecu]\nname = "X"\nrequest_id = 0x7E0\nresponse_id = 0x7E8\nfunction
         (GOOD_ECU + '[[did]]\nid = 1\nname = "a"\ncodec = { type = "u8" }\ncalibration = "k"\n',
          "security level 1 is not declared"),
         (GOOD_ECU + '[[security]]\nlevel = 1\nsecret = "00"\n', "security[0].secret: 1 bytes"),
+        (GOOD_ECU + '[[did]]\nid = 1\nname = "a"\ncodec = { type = "bytes", length = 4093 }\n'
+         'block = "b"\n', "did[0].codec.length: the bytes codec needs a length of 1..4092"),
+        (GOOD_ECU + '[[did]]\nid = 1\nname = "a"\ncodec = { type = "bytes", length = 8 }\n'
+         'value = "abc"\n', "did[0]: a block has the bytes codec, and only a block has it"),
+        (GOOD_ECU + '[[did]]\nid = 1\nname = "a"\ncodec = { type = "u8" }\nblock = "b"\n',
+         "did[0]: a block has the bytes codec, and only a block has it"),
         (GOOD_ECU + '[fault_memory]\nsnapshot_dids = [0xDD00]\n',
          "fault_memory.snapshot_dids: 0xDD00 is not a declared DID"),
         (GOOD_ECU + '[[routine]]\nid = 1\nname = "r"\nsessions = ["factory"]\n',

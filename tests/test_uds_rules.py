@@ -162,3 +162,25 @@ def test_ten_thousand_fuzzed_requests_get_a_valid_answer_or_the_required_silence
                 assert reply[2] not in SILENT_WHEN_FUNCTIONAL
     print(f"{ecu}: 10000 fuzzed requests, {answered} answers, {silent} silent")
     assert answered > 5000
+
+
+def test_the_calibration_block_is_isotps_largest_message_both_ways() -> None:
+    """The MAB's 4092-byte block: its write and its reply are 4095 bytes each; written only in
+    the extended session behind security, with exactly its length; read back as written.
+    Two of it in one read would not fit one ISO-TP message: responseTooLong (0x14)."""
+    server = server_for()
+    block = server.description.did_named("calibration_block")
+    ident = block.ident.to_bytes(2, "big")
+    erased = server.handle(b"\x22" + ident, 0.0)[0]
+    assert erased == b"\x62" + ident + b"\xff" * block.codec.size and len(erased) == 4095
+    data = random.Random(16).randbytes(block.codec.size)
+    assert nrc(server, b"\x2e" + ident + data) == 0x7F  # not in the default session
+    server.handle(b"\x10\x03", 0.0)
+    assert nrc(server, b"\x2e" + ident + data) == 0x33  # locked
+    seed = server.handle(b"\x27\x01", 0.0)[0][2:]
+    key = security.key_for(server.description.security[1].secret, 1, seed)
+    assert server.handle(b"\x27\x02" + key, 0.0) == [b"\x67\x02"]
+    assert nrc(server, b"\x2e" + ident + data[:-1]) == 0x13  # one byte short
+    assert server.handle(b"\x2e" + ident + data, 0.0) == [b"\x6e" + ident]
+    assert server.handle(b"\x22" + ident, 0.0) == [b"\x62" + ident + data]
+    assert nrc(server, b"\x22" + ident + ident) == 0x14

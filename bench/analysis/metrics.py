@@ -31,7 +31,7 @@ assert set(fallbacks.VITAL_INPUTS) <= set(MESSAGES)
 
 
 def d_min(speed: np.ndarray, params: MpcParams) -> np.ndarray:
-    return params.d_min_standstill + params.time_headway * speed
+    return np.asarray(params.d_min_standstill + params.time_headway * speed, dtype=float)
 
 
 def following_metrics(

@@ -100,7 +100,8 @@ def draw_profile(
     cmd, plan = series["MAB_LongCmd"], series["EPC_RoutePlan"]
 
     def station(t: np.ndarray) -> np.ndarray:
-        return np.interp(t, truth.t, truth["EgoStation"]) if len(truth) else t * np.nan
+        found = np.interp(t, truth.t, truth["EgoStation"]) if len(truth) else t * np.nan
+        return np.asarray(found, dtype=float)
 
     ax_speed.plot(station(state.t), state["VehicleSpeed"], label="ego speed")
     if len(plan):

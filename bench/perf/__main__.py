@@ -1,6 +1,8 @@
 """``make bench``: every benchmark suite, each figure against its same-run baseline.
 
-python -m bench.perf [--quick] [--out reports/bench.json]
+python -m bench.perf [--quick] [--suite NAME ...] [--out reports/bench.json]
+
+``--suite diag`` (repeatable) runs only the suites named, e.g. the diagnostics figures alone.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from bench.perf import (
     bus_suite,
     busload_suite,
     com_suite,
+    diag_suite,
     mpc_suite,
     plant_suite,
     trace_suite,
@@ -25,6 +28,7 @@ SUITES = {
     "bus": bus_suite,
     "busload": busload_suite,
     "com": com_suite,
+    "diag": diag_suite,
     "mpc": mpc_suite,
     "plant": plant_suite,
     "trace": trace_suite,

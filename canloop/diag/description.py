@@ -28,6 +28,10 @@ from typing import Any
 DESCRIPTION_DIR = Path(__file__).resolve().parents[2] / "dbc" / "diag"
 
 SESSIONS = {"default": 0x01, "programming": 0x02, "extended": 0x03}
+# ISO-TP's largest message on classic CAN with the 12-bit first-frame length (ISO 15765-2):
+# a DID's reply (0x62, its 2-byte ID, the data) and a write (0x2E, ID, data) must fit it.
+ISOTP_MAX_MESSAGE = 4095
+MAX_DID_DATA = ISOTP_MAX_MESSAGE - 3
 # struct formats of the numeric codecs (big-endian, as UDS puts data on the wire).
 NUMERIC = {"u8": ">B", "u16": ">H", "u32": ">I", "i8": ">b", "i16": ">h", "i32": ">i"}
 
@@ -40,17 +44,25 @@ class DiagDescriptionError(ValueError):
 class Codec:
     """How a DID's physical value becomes bytes: ``raw = round((value - offset) / scale)``."""
 
-    kind: str  # a NUMERIC key, or "ascii" (fixed length, space padded)
+    kind: str  # a NUMERIC key, "ascii" (fixed length, space padded) or "bytes" (opaque)
     scale: float = 1.0
     offset: float = 0.0
-    length: int = 0  # ascii only
+    length: int = 0  # ascii and bytes only
     unit: str = ""
 
     @property
     def size(self) -> int:
-        return self.length if self.kind == "ascii" else struct.calcsize(NUMERIC[self.kind])
+        if self.kind in ("ascii", "bytes"):
+            return self.length
+        return struct.calcsize(NUMERIC[self.kind])
 
-    def encode(self, value: float | str) -> bytes:
+    def encode(self, value: float | str | bytes) -> bytes:
+        if self.kind == "bytes":
+            if not isinstance(value, bytes | bytearray) or len(value) != self.length:
+                raise ValueError(f"a bytes DID takes exactly {self.length} bytes")
+            return bytes(value)
+        if isinstance(value, bytes | bytearray):
+            raise ValueError(f"a {self.kind} DID takes a value, not bytes")
         if self.kind == "ascii":
             text = str(value).encode("ascii")
             if len(text) > self.length:
@@ -61,7 +73,9 @@ class Codec:
         low, high = self.raw_range()
         return struct.pack(fmt, min(high, max(low, raw)))  # saturate, as a COM layer would
 
-    def decode(self, data: bytes) -> float | str:
+    def decode(self, data: bytes) -> float | str | bytes:
+        if self.kind == "bytes":
+            return bytes(data)
         if self.kind == "ascii":
             return data.decode("ascii", errors="replace").rstrip(" ")
         (raw,) = struct.unpack(NUMERIC[self.kind], data)
@@ -76,7 +90,8 @@ class Codec:
 
 @dataclass(frozen=True)
 class Did:
-    """A data identifier: a constant (identification), a live value, or a calibration."""
+    """A data identifier: a constant (identification), a live value, a calibration, or a
+    block (opaque bytes the ECU keeps, as in NVRAM, and the tester may write back)."""
 
     ident: int
     name: str
@@ -84,6 +99,7 @@ class Did:
     value: float | str | None = None  # a constant
     source: str | None = None  # live: what the ECU's values() callback is asked for
     calibration: str | None = None  # writable: the ECU's calibration parameter
+    block: str | None = None  # writable: a byte block the ECU stores (codec "bytes")
     minimum: float | None = None
     maximum: float | None = None
     read_sessions: frozenset[int] = frozenset(SESSIONS.values())
@@ -92,7 +108,7 @@ class Did:
 
     @property
     def writable(self) -> bool:
-        return self.calibration is not None
+        return self.calibration is not None or self.block is not None
 
 
 @dataclass(frozen=True)
@@ -229,13 +245,17 @@ class _Parser:
 
     def codec(self, table: Mapping[str, Any], where: str) -> Codec:
         kind = self.get(table, "type", where, str)
-        if kind != "ascii" and kind not in NUMERIC:
+        if kind not in ("ascii", "bytes") and kind not in NUMERIC:
             raise self.fail(
-                f"{where}.type", f"unknown codec {kind!r} (ascii, {', '.join(NUMERIC)})"
+                f"{where}.type", f"unknown codec {kind!r} (ascii, bytes, {', '.join(NUMERIC)})"
             )
         length = self.get(table, "length", where, int, 0)
-        if kind == "ascii" and length <= 0:
-            raise self.fail(f"{where}.length", "an ascii DID needs a length > 0")
+        if kind in ("ascii", "bytes") and not 0 < length <= MAX_DID_DATA:
+            raise self.fail(
+                f"{where}.length",
+                f"the {kind} codec needs a length of 1..{MAX_DID_DATA} (its reply and its write "
+                f"must fit one {ISOTP_MAX_MESSAGE}-byte ISO-TP message), got {length}",
+            )
         scale = self.get(table, "scale", where, float, 1.0)
         if scale == 0:
             raise self.fail(f"{where}.scale", "must not be 0")
@@ -334,9 +354,11 @@ class _Parser:
         if not 0 <= ident <= 0xFFFF:
             raise self.fail(f"{where}.id", f"0x{ident:X} is not a 2-byte DID")
         codec = self.codec(self.get(table, "codec", where, dict), f"{where}.codec")
-        kinds = [k for k in ("value", "source", "calibration") if k in table]
+        kinds = [k for k in ("value", "source", "calibration", "block") if k in table]
         if len(kinds) != 1:
-            raise self.fail(where, "needs exactly one of value, source, calibration")
+            raise self.fail(where, "needs exactly one of value, source, calibration, block")
+        if (codec.kind == "bytes") != (kinds[0] == "block"):
+            raise self.fail(where, "a block has the bytes codec, and only a block has it")
         value = table.get("value")
         if value is not None:
             try:
@@ -350,6 +372,7 @@ class _Parser:
             value=value,
             source=self.get(table, "source", where, str, None),
             calibration=self.get(table, "calibration", where, str, None),
+            block=self.get(table, "block", where, str, None),
             minimum=self.get(table, "min", where, float, None),
             maximum=self.get(table, "max", where, float, None),
             read_sessions=self.sessions(table, "read_sessions", where, set(SESSIONS.values())),

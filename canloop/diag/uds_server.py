@@ -22,7 +22,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 from canloop.diag import security
-from canloop.diag.description import SESSIONS, DiagDescription, Did
+from canloop.diag.description import ISOTP_MAX_MESSAGE, SESSIONS, DiagDescription, Did
 from canloop.diag.fault_memory import AVAILABILITY_MASK, FaultMemory
 
 DEFAULT, PROGRAMMING, EXTENDED = SESSIONS["default"], SESSIONS["programming"], SESSIONS["extended"]
@@ -33,6 +33,7 @@ GENERAL_REJECT = 0x10
 SERVICE_NOT_SUPPORTED = 0x11
 SUBFUNCTION_NOT_SUPPORTED = 0x12
 INCORRECT_LENGTH = 0x13
+RESPONSE_TOO_LONG = 0x14
 BUSY_REPEAT_REQUEST = 0x21
 CONDITIONS_NOT_CORRECT = 0x22
 REQUEST_SEQUENCE_ERROR = 0x24
@@ -73,6 +74,7 @@ class EcuAccess:
 
     value: Callable[[str], float] = lambda source: 0.0  # live data, by DID source
     calibration: dict[str, float] = field(default_factory=dict)  # writable DIDs' values
+    blocks: dict[str, bytes] = field(default_factory=dict)  # block DIDs' bytes (ECU's NVRAM)
     reset: Callable[[int], None] = lambda kind: None  # after the positive reply
     communication: Callable[[bool, bool], None] = lambda rx, tx: None  # normal messages
     routine_result: Callable[[int], bytes] = lambda ident: b"\x00"  # its status record
@@ -339,6 +341,8 @@ class UdsServer:
             out += struct.pack(">H", ident) + self._read(did)
         if len(out) == 1:
             raise _NegativeResponseError(REQUEST_OUT_OF_RANGE)
+        if len(out) > ISOTP_MAX_MESSAGE:  # several large DIDs at once: more than ISO-TP carries
+            raise _NegativeResponseError(RESPONSE_TOO_LONG)
         return out
 
     def _read(self, did: Did) -> bytes:
@@ -348,6 +352,9 @@ class UdsServer:
             return did.codec.encode(did.value)
         if did.calibration is not None:
             return did.codec.encode(self.ecu.calibration[did.calibration])
+        if did.block is not None:
+            erased = b"\xff" * did.codec.size  # never written: reads as erased flash does
+            return did.codec.encode(self.ecu.blocks.get(did.block, erased))
         assert did.source is not None
         return did.codec.encode(self.ecu.value(did.source))
 
@@ -405,6 +412,9 @@ class UdsServer:
         self._length(request, 3 + did.codec.size)
         if did.write_security and self.security.unlocked < did.write_security:
             raise _NegativeResponseError(SECURITY_ACCESS_DENIED)
+        if did.block is not None:
+            self.ecu.blocks[did.block] = bytes(request[3:])  # opaque: any bytes are in range
+            return bytes([0x6E]) + request[1:3]
         value = did.codec.decode(request[3:])
         assert isinstance(value, float) and did.calibration is not None
         if (did.minimum is not None and value < did.minimum - 1e-9) or (

@@ -164,4 +164,4 @@ def forecast_speeds(
         return np.asarray(v2v_forecast, dtype=float)
     if worst_case_decel is None:
         return np.full(len(times), lead.speed)
-    return np.maximum(0.0, lead.speed - worst_case_decel * times)
+    return np.asarray(np.maximum(0.0, lead.speed - worst_case_decel * times), dtype=float)
