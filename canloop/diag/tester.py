@@ -50,7 +50,14 @@ def udsoncan_config(description: DiagDescription, **overrides: Any) -> ClientCon
             "extended_data_size": EXTENDED_DATA_SIZE,
             "security_algo": security_algo,
             "standard_version": 2013,
-            "p2_timeout": description.p2_s * 2,
+            # The tester's own P2 with margin over the ECU's (P2client > P2server + the
+            # network's delay): 3x, 150 ms for a 50 ms P2, a usual tester default. udsoncan
+            # would otherwise take the ECU's 50 ms from the session reply as its own timeout
+            # and call an answer a busy host delayed by a millisecond lost (seen here under
+            # load); whether the ECU answers within its P2 is what the response-time figure
+            # and tests judge, by bus timestamps.
+            "use_server_timing": False,
+            "p2_timeout": description.p2_s * 3,
             "p2_star_timeout": description.p2_star_s * 2,
         }
     )
