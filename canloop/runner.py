@@ -100,6 +100,9 @@ def run_node(node_name: str, app_factory: AppFactory, args: argparse.Namespace) 
     except BusSpecError as exc:
         print(f"{node_name}: {exc}", file=sys.stderr)
         return 2
+    # UDS on the node's own loop (canloop.diag.ecu). A restbus stand-in (no application)
+    # only sends the node's messages: it is not the ECU, no UDS.
+    description = diagnostics.description_of(node_name) if app is not None else None
     try:
         # Like an ECU's CAN controller: only what the node receives per the DBC reaches it.
         # ... and its diagnostic request IDs (physical and functional), when it has them.
@@ -107,8 +110,7 @@ def run_node(node_name: str, app_factory: AppFactory, args: argparse.Namespace) 
             acceptance_filters(matrix.received_by(node_name))
             + [
                 {"can_id": frame_id, "can_mask": 0x7FF, "extended": False}
-                for frame_id in sorted(diagnostics.request_ids(node_name))
-                if app is not None
+                for frame_id in sorted(diagnostics.receive_ids(description))
             ]
         )
         clock: Clock = (
@@ -126,10 +128,8 @@ def run_node(node_name: str, app_factory: AppFactory, args: argparse.Namespace) 
         node = Node(
             node_name, matrix, node_bus, clock, app=app, cpu_figures_on_bus=not spec.is_virtual_time
         )
-        if app is not None and diagnostics.has_description(node_name):
-            # UDS on the node's own loop (canloop.diag.ecu). A restbus stand-in (no
-            # application) only sends the node's messages: it is not the ECU, no UDS.
-            diagnostics.attach(node, app)
+        if description is not None:
+            diagnostics.attach(node, app, description)
         # Real time: SCHED_FIFO and locked memory where the user may (canloop.realtime).
         scheduling = None if spec.is_virtual_time else realtime.configure(realtime.NODE_PRIORITY)
         if scheduling is not None:

@@ -341,7 +341,12 @@ class Node:
             "tx_slots_skipped": dict(self._schedule.skipped) if self._schedule else {},
             "rx": self.rx.stats.as_dict(),
             "app": app_stats() if callable(app_stats) else {},
+            # The diagnostic port's counts (requests, replies, transport errors), if any.
+            "diagnostics": vars(port_stats) if (port_stats := self._port_stats()) else {},
         }
+
+    def _port_stats(self) -> object | None:
+        return getattr(self.diagnostics, "stats", None) if self.diagnostics else None
 
     def _finish(self) -> None:
         self.state = NodeState.STOPPING

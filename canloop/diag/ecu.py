@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from typing import Any
 
 from canloop.com.node import Node
@@ -32,12 +33,22 @@ def has_description(node_name: str) -> bool:
     return (DESCRIPTION_DIR / f"{node_name.lower()}.toml").is_file()
 
 
+def description_of(node_name: str) -> DiagDescription | None:
+    """The node's diagnostic description, None for a node without one."""
+    return load(node_name) if has_description(node_name) else None
+
+
+def receive_ids(description: DiagDescription | None) -> frozenset[int]:
+    """The CAN IDs an ECU's diagnostic port receives: its physical and the functional
+    request ID (none without a description)."""
+    if description is None:
+        return frozenset()
+    return frozenset({description.request_id, description.functional_id})
+
+
 def request_ids(node_name: str) -> frozenset[int]:
     """The CAN IDs the node's diagnostic port receives (none without a description)."""
-    if not has_description(node_name):
-        return frozenset()
-    description = load(node_name)
-    return frozenset({description.request_id, description.functional_id})
+    return receive_ids(description_of(node_name))
 
 
 def attach(node: Node, app: Any, description: DiagDescription | None = None) -> DiagPort:
@@ -55,21 +66,34 @@ def attach(node: Node, app: Any, description: DiagDescription | None = None) -> 
     cyclic = [name for name, spec in node.tx.specs.items() if spec.cycle_time]
     port: DiagPort
 
-    def value(source: str) -> float:
+    def reader(source: str) -> Callable[[], float]:
+        """How to read a DID source, worked out once: live DIDs are read every snapshot."""
         if source == "time":
-            return port.now
+            return lambda: port.now
         if source == "node_state":
-            return float(int(node.state))
+            return lambda: float(int(node.state))
         kind, _, path = source.partition(":")
         message, _, signal = path.partition(".")
-        if kind == "rx":
-            snapshot = node.rx.latest(message)
-            found = snapshot.signals.get(signal) if snapshot is not None else None
-        elif kind == "tx":
-            found = node.tx.values.get((message, None), {}).get(signal)
-        else:
+        if kind not in ("rx", "tx"):
             raise KeyError(f"{description.path}: unknown DID source {source!r}")
-        return 0.0 if found is None or math.isnan(found) else float(found)
+
+        def read() -> float:
+            if kind == "rx":
+                snapshot = node.rx.latest(message)  # node.rx: an ECUReset makes a new one
+                found = snapshot.signals.get(signal) if snapshot is not None else None
+            else:
+                found = node.tx.values.get((message, None), {}).get(signal)
+            return 0.0 if found is None or math.isnan(found) else float(found)
+
+        return read
+
+    readers: dict[str, Callable[[], float]] = {}  # by source, on first read
+
+    def value(source: str) -> float:
+        found = readers.get(source)
+        if found is None:
+            found = readers[source] = reader(source)
+        return found()
 
     def communication(rx: bool, tx: bool) -> None:
         node.rx_enabled = rx
