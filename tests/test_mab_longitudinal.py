@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from canloop.com.matrix import Matrix
 from ecu_firmware.eco_acc.mpc import MpcInput, MpcResult, SolverStatus
+from ecu_firmware.mab import app
 from ecu_firmware.mab.longitudinal import (
     NOT_RUN,
     OVERRUN,
@@ -161,3 +164,22 @@ def test_the_relief_never_exceeds_the_deficit_and_ends_with_the_lead() -> None:
     assert gaps[2] == pytest.approx(D_MIN_15)  # relief cut to the 1 m deficit
     gaps, state = _gaps_seen([FOLLOWING, cut_in, replace(cut_in, lead_present=False)])
     assert state.relief == 0.0 and state.last_gap is None
+
+
+@pytest.mark.parametrize(
+    ("argv", "virtual", "budget"),
+    [
+        ([], False, LongConfig.solve_budget),
+        ([], True, float("inf")),  # no CPU-time deadline where computing takes no time
+        (["--solve-budget", "0.02"], True, 0.02),  # unless one is asked for
+        (["--solve-budget", "0.02"], False, 0.02),
+    ],
+)
+def test_the_solve_budget_applies_in_real_time_only_unless_given(
+    argv: list[str], virtual: bool, budget: float
+) -> None:
+    parser = argparse.ArgumentParser()
+    app.add_arguments(parser)
+    args = parser.parse_args([*argv, "--controller", "baseline"])
+    args.virtual_time = virtual
+    assert app.from_arguments(Matrix.load(), args).config.solve_budget == budget

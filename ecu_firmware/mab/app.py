@@ -9,6 +9,7 @@ Both send the same messages from the same CAN inputs.
 from __future__ import annotations
 
 import argparse
+import math
 import resource
 import time
 from dataclasses import replace
@@ -254,8 +255,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--solve-budget",
         type=positive_float,
-        default=LongConfig.solve_budget,
-        help="seconds; a slower MPC solve is an overrun (fallback)",
+        default=None,
+        help=f"seconds of CPU time; a slower MPC solve is an overrun (fallback); default "
+        f"{LongConfig.solve_budget} s in real time, none in virtual time",
     )
     parser.add_argument(
         "--controller",
@@ -266,9 +268,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def from_arguments(matrix: Matrix, args: argparse.Namespace) -> MabApp:
+    virtual = getattr(args, "virtual_time", False)
+    budget = args.solve_budget
+    if budget is None:
+        # In virtual time computing takes no bus time: a CPU-time deadline is not part of
+        # that world, and enforcing it would make the closed loop depend on how busy the
+        # host is (one overrun, one fallback, another trace). The solve times are still
+        # measured and reported; --solve-budget enforces one anyway.
+        budget = math.inf if virtual else LongConfig.solve_budget
     return MabApp(
         matrix,
-        LongConfig(solve_budget=args.solve_budget),
+        LongConfig(solve_budget=budget),
         controller=args.controller,
-        publish_solve_time=not getattr(args, "virtual_time", False),
+        publish_solve_time=not virtual,
     )
