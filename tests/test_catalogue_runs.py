@@ -2,9 +2,10 @@
 (deterministic), judged by the case's criteria. A case the controller fails today is an
 expected failure with the reason measured (strict: a fix makes the test say so).
 
-Five cases run here, chosen to cover the vocabulary: a swept SpeedAction (the lead brakes
+Six cases run here, chosen to cover the vocabulary: a swept SpeedAction (the lead brakes
 at 3 m/s²), a curve (ISO 15622 class II), a LaneChangeAction on a distance trigger (R157
-cut-in), steady following at 25 m/s, and a stationary target (a known failure).
+cut-in), steady following at 25 m/s, a stationary target and the driver's set-speed script
+(ENV_DriverInput; both known failures).
 ``canloop catalogue --run --sweep`` runs the whole catalogue (README).
 """
 
@@ -26,6 +27,11 @@ STATIONARY_ONSET_JERK = (
     "2.8 m/s³ ISO limit at that speed (ratio 1.34)"
 )
 
+SET_SPEED_COAST = (
+    "lowered from 30 to 20 m/s, the eco-ACC coasts (its braking penalty) at about 0.2 m/s²: "
+    "47.8 s to reach 20.5 m/s, then past it to 18.7 m/s (1.3 m/s under) at the end of RUN"
+)
+
 CASES = [
     pytest.param("fsra_lead_brake", "decel=3", id="fsra_lead_brake[decel=3]"),
     pytest.param("acc_curve", "radius=250", id="acc_curve[radius=250]"),
@@ -38,6 +44,12 @@ CASES = [
         None,
         id="acc_approach_stopped",
         marks=pytest.mark.xfail(strict=True, reason=STATIONARY_ONSET_JERK),
+    ),
+    pytest.param(
+        "acc_set_speed_step",
+        None,
+        id="acc_set_speed_step",
+        marks=pytest.mark.xfail(strict=True, reason=SET_SPEED_COAST),
     ),
 ]
 

@@ -55,6 +55,7 @@ BINDING = {
         },
     ),
     "ENV_V2VForecast": ("ENV", {"EPC"}, 100, {"PointIndex"}),
+    "ENV_DriverInput": ("ENV", {"EPC"}, 100, {"SetSpeed", "AccEnabled", "Counter", "CRC"}),
     "ENV_GroundTruth": (
         "ENV",
         {"BENCH"},
@@ -102,7 +103,13 @@ def test_binding_message(matrix: Matrix, name: str) -> None:
 
 
 def test_safety_messages_carry_counter_and_crc(matrix: Matrix) -> None:
-    for name in ("MAB_LongCmd", "MAB_SteerCmd", "PLANT_VehicleState", "EPC_Lead"):
+    for name in (
+        "MAB_LongCmd",
+        "MAB_SteerCmd",
+        "PLANT_VehicleState",
+        "EPC_Lead",
+        "ENV_DriverInput",
+    ):
         spec = matrix.get(name)
         assert spec.e2e and spec.counter_modulo == 16, name
         assert spec.message.get_signal_by_name("CRC").length == 8

@@ -14,6 +14,8 @@ One file is one case (``bench/catalogue/cases/<name>.toml``)::
     [[actors.actions]]  type = "SpeedAction" | "LaneChangeAction", a trigger, and
                         SpeedAction: target (m/s), dynamics = {shape, dimension, value}
                         LaneChangeAction: target_lane, lateral_speed (m/s)
+    [[driver]]  type = "SetSpeed", a SimulationTime trigger, set_speed (m/s), acc (true |
+                false, default true): the driver at the ACC's controls (ENV_DriverInput)
     [[criteria]] name, metric, success = {min|max = x}, acceptable = {...}, units, optional
 
 Triggers (OpenSCENARIO's conditions, on this actor against the ego): ``SimulationTime``
@@ -21,6 +23,15 @@ Triggers (OpenSCENARIO's conditions, on this actor against the ego): ``Simulatio
 ``TimeToCollision`` (s), each with ``rule`` ``lessThan`` | ``greaterThan`` and ``value``.
 Dynamics of a SpeedAction: ``shape`` ``step`` | ``linear``; ``dimension`` ``rate``
 (m/s², the acceleration's magnitude) | ``time`` (s to reach the target) | ``distance`` (m).
+
+The driver: the catalogue's ENV sends ENV_DriverInput with the ACC on at ``ego.set_speed``
+from the start, and each ``[[driver]]`` action, once its time has come (``rule``
+greaterThan only: an action happens once), sets the set speed and switches the ACC on or
+off, as OpenSCENARIO's storyboard would for a driver model. A case without a script keeps
+the ego's set speed throughout, and the EPC's route plan is that set speed; with one, the
+route plan is the road's speed limit and the driver's set speed caps it (EPC side:
+``ecu_firmware/epc/driver.py``). The judge measures each change of the set speed from the
+trace: the time to reach it and the overshoot (bench.catalogue.set_speed).
 
 Every error is one line naming the file, the key and what is wrong (:class:`CaseError`).
 """
@@ -44,6 +55,8 @@ RULES = ("lessThan", "greaterThan")
 SHAPES = ("step", "linear")
 DIMENSIONS = ("rate", "time", "distance")
 ACTION_TYPES = ("SpeedAction", "LaneChangeAction")
+DRIVER_ACTIONS = ("SetSpeed",)
+MAX_SET_SPEED = 70.0  # m/s, ENV_DriverInput.SetSpeed's DBC range
 
 
 class CaseError(ValueError):
@@ -75,6 +88,20 @@ class LaneChangeAction:
 
 
 Action = SpeedAction | LaneChangeAction
+
+
+@dataclass(frozen=True)
+class DriverAction:
+    """The driver sets the ACC's set speed, and switches it on or off, at a time."""
+
+    trigger: Trigger  # SimulationTime, greaterThan
+    set_speed: float  # m/s
+    acc_enabled: bool = True
+
+    @property
+    def time(self) -> float:
+        """s since RUN from which the action holds."""
+        return self.trigger.value + self.trigger.delay
 
 
 @dataclass(frozen=True)
@@ -156,6 +183,16 @@ class Case:
     parameters: Mapping[str, float] = field(default_factory=dict)  # as resolved
     sweep: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
     path: Path | None = None
+    driver: tuple[DriverAction, ...] = ()  # in time order
+
+    def driver_at(self, run_time: float | None) -> tuple[float, bool]:
+        """(set speed m/s, ACC on) the driver has selected at ``run_time`` s since RUN
+        (None: before RUN, the ego's set speed with the ACC on)."""
+        set_speed, enabled = self.ego.set_speed, True
+        for action in self.driver:
+            if run_time is not None and run_time > action.time:
+                set_speed, enabled = action.set_speed, action.acc_enabled
+        return set_speed, enabled
 
 
 def case_path(name: str) -> Path:
@@ -188,7 +225,9 @@ class _Reader:
         return CaseError(f"{self.path}: {key}: {what}")
 
     def case(self, raw: dict[str, Any], values: dict[str, float]) -> Case:
-        self._known(raw, "", {"case", "parameters", "sweep", "road", "ego", "actors", "criteria"})
+        self._known(
+            raw, "", {"case", "parameters", "sweep", "road", "ego", "actors", "driver", "criteria"}
+        )
         head = self.table(raw, "case")
         self._known(head, "case", {"name", "description", "source", "duration", "remit"})
         self.parameters = self._parameters(raw.get("parameters", {}), values)
@@ -202,8 +241,12 @@ class _Reader:
         actors = raw.get("actors", [])
         if not isinstance(actors, list):
             raise self.fail("actors", "must be an array of tables ([[actors]])")
+        driver = raw.get("driver", [])
+        if not isinstance(driver, list):
+            raise self.fail("driver", "must be an array of tables ([[driver]])")
         road = self._road(self.table(raw, "road"))
         ego = self._ego(self.table(raw, "ego"), road)
+        script = [self._driver(d, f"driver[{i}]") for i, d in enumerate(driver)]
         return Case(
             name=name,
             description=self.text(head, "case", "description"),
@@ -219,6 +262,7 @@ class _Reader:
             parameters=dict(self.parameters),
             sweep=sweep,
             path=self.path,
+            driver=tuple(sorted(script, key=lambda action: action.time)),
         )
 
     # -- tables ---------------------------------------------------------------------------
@@ -333,6 +377,23 @@ class _Reader:
                 lateral_speed=self.number(raw, key, "lateral_speed", low=0.05, high=5.0),
             )
         raise self.fail(f"{key}.type", f"{kind!r}: choose from {', '.join(ACTION_TYPES)}")
+
+    def _driver(self, raw: object, key: str) -> DriverAction:
+        if not isinstance(raw, dict):
+            raise self.fail(key, "must be a table")
+        self._known(raw, key, {"type", "trigger", "set_speed", "acc"})
+        self.choice(raw, key, "type", DRIVER_ACTIONS)
+        trigger = self._trigger(raw.get("trigger"), f"{key}.trigger")
+        if trigger.kind != "SimulationTime" or trigger.rule != "greaterThan":
+            raise self.fail(f"{key}.trigger", "the driver acts on SimulationTime greaterThan only")
+        acc = raw.get("acc", True)
+        if not isinstance(acc, bool):
+            raise self.fail(f"{key}.acc", f"{acc!r} is not true or false")
+        return DriverAction(
+            trigger=trigger,
+            set_speed=self.number(raw, key, "set_speed", low=0.0, high=MAX_SET_SPEED),
+            acc_enabled=acc,
+        )
 
     def _trigger(self, raw: object, key: str) -> Trigger:
         if not isinstance(raw, dict):

@@ -17,6 +17,7 @@ import numpy as np
 
 from bench.analysis.signals import decode_messages
 from bench.catalogue import limits
+from bench.catalogue import set_speed as set_speed_response
 from bench.catalogue.case import Bound, Case, Criterion
 from bench.trace import rates
 from bench.trace.checks import WARMUP
@@ -24,7 +25,13 @@ from bench.trace.checks import WARMUP
 if TYPE_CHECKING:  # the scenarios import this module: bench.scenarios.catalogue
     from bench.scenarios.base import RunContext, Verdicts
 
-MESSAGES = ("ENV_GroundTruth", "PLANT_VehicleState", "MAB_LongCmd", "MAB_MpcStatus")
+MESSAGES = (
+    "ENV_GroundTruth",
+    "PLANT_VehicleState",
+    "MAB_LongCmd",
+    "MAB_MpcStatus",
+    "ENV_DriverInput",
+)
 MIN_TIME_GAP = 0.8  # s, ISO 15622's shortest steady-state time gap
 RATE_TOLERANCE = 0.05
 # Steady following: the lead ahead, speeds matched, no manoeuvre.
@@ -61,6 +68,10 @@ def case_metrics(context: RunContext) -> dict[str, Any]:
     settled = truth.t[present] >= truth.t[0] + SWING_FROM if present.any() else present[present]
     lead_swing = float(np.ptp(lead_speed[settled])) if settled.any() else 0.0
     ego_swing = float(np.ptp(ego_with_lead[settled])) if settled.any() else 0.0
+    driver = series["ENV_DriverInput"].window(start, end)
+    steps = set_speed_response.set_speed_steps(
+        driver.t, driver["SetSpeed"], driver["AccEnabled"], t, v
+    )
     return {
         "run_seconds": end - start,
         "collision": bool(collided.any()),
@@ -82,6 +93,11 @@ def case_metrics(context: RunContext) -> dict[str, Any]:
         "traction_switches_per_min": limits.traction_switches_per_minute(
             command.t, command["TractionForceReq"], since=steady_since
         ),
+        # Each change of the driver's set speed (nan: none): the slowest to reach, the worst
+        # overshoot (bench.catalogue.set_speed).
+        "set_speed_changes": len(steps),
+        "set_speed_reach_time": set_speed_response.worst_reach_time(steps),
+        "set_speed_overshoot": set_speed_response.worst_overshoot(steps),
         "fallback_frames": int(series["MAB_MpcStatus"].window(start, end)["FallbackActive"].sum()),
         "worst_rate_error": max((abs(r.mean_error) for r in table), default=0.0),
     }

@@ -5,7 +5,9 @@ Decode: the ego from PLANT_Pose / PLANT_VehicleState, RUN from BENCH_Control. Co
 case's world one period on (:class:`bench.catalogue.world.CaseWorld`) and what the sensors
 see of it (:func:`sense`, pure). Encode: radar objects (every actor in range and field of
 view, adjacent lanes included, plus roadside posts as clutter), the lane camera with the
-road's curvature, V2V from the actor that has it, and ground truth for the bench.
+road's curvature, V2V from the actor that has it, ground truth for the bench, and the
+driver's ACC controls (ENV_DriverInput: the ego's set speed, or the case's ``[[driver]]``
+script).
 
     python -m bench.catalogue.player --case bench/catalogue/cases/fsra_lead_brake.toml \\
         --param decel=2 --bus canloop:demo
@@ -24,6 +26,7 @@ import numpy as np
 from bench.catalogue.case import Case, CaseError, load_case
 from bench.catalogue.world import ActorState, CaseWorld, free_space, in_ego_frame, road_curvature
 from bench.env.catchup import NO_SIGNAL, V2V_POINTS, V2V_SPACING, roadside_posts
+from bench.env.driver import driver_input
 from bench.env.mirror import mirror_ego, run_start
 from bench.env.sensors import EgoPose, LaneParams, RadarParams, lane_detection, radar_scan
 from canloop.com.forecast import encode_forecast
@@ -95,6 +98,7 @@ class CatalogueEnv:
         self.last_time: float | None = None
         self.collided = False
         self.logged = 0
+        self.driver = case.driver_at(None)
 
     def step(self, now: float, rx: Receiver) -> Outputs:
         mirror_ego(self.ego, rx)
@@ -105,6 +109,11 @@ class CatalogueEnv:
             self.world.step(run_time, dt, self.ego)
             self.last_time = run_time
             self._log_actions()
+        driver = self.case.driver_at(self.last_time)
+        if driver != self.driver:
+            state = "on" if driver[1] else "off"
+            log.info("t=%.2f s: driver sets %g m/s, ACC %s", self.last_time, driver[0], state)
+            self.driver = driver
         actors = self.world.actors
         truth = ground_truth(self.ego, actors, self.case.ego.width)
         self.collided = self.collided or truth.collision
@@ -127,6 +136,7 @@ class CatalogueEnv:
                 "LeadSpeed": truth.speed,
             },
             "ENV_SPaT": {i: NO_SIGNAL for i in range(self.spat_events)},
+            "ENV_DriverInput": driver_input(*driver),
         }
 
     def _log_actions(self) -> None:

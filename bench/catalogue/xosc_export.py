@@ -16,6 +16,10 @@ The mapping:
   SimulationTime is a ValueTrigger; RelativeDistance (free space, longitudinal, to the
   ego), TimeHeadway and TimeToCollision (the ego's, to the actor) EntityTriggers; the
   trigger's delay is the condition's.
+- Driver: the ``[[driver]]`` script (the ACC's set speed, which no OpenSCENARIO action
+  carries) as OpenSCENARIO 1.2 variables ``EgoSetSpeed`` (m/s) and ``EgoAccEnabled`` (1 or
+  0), declared with the ego's set speed and the ACC on, and a VariableSetAction per action
+  in a ManeuverGroup of the ego, on the action's SimulationTime trigger.
 - Stop: simulation time above the case's duration.
 - Parameters: declared with the values this export resolved them to (the file is one
   concrete variant; the sweep stays in the catalogue).
@@ -29,11 +33,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from bench.catalogue.case import Actor, Case, LaneChangeAction, SpeedAction, Trigger
+from bench.catalogue.case import Actor, Case, DriverAction, LaneChangeAction, SpeedAction, Trigger
 
 START_S = 20.0  # m along the road where the ego's centre starts
 EGO = "Ego"
 EGO_LENGTH, CAR_HEIGHT = 4.3, 1.5
+SET_SPEED, ACC_ENABLED = "EgoSetSpeed", "EgoAccEnabled"  # the driver's variables
 
 
 def export(case: Case, folder: Path) -> tuple[Path, Path]:
@@ -52,6 +57,7 @@ def export(case: Case, folder: Path) -> tuple[Path, Path]:
         xosc.RoadNetwork(roadfile=road_path.name),
         xosc.Catalog(),
         osc_minor_version=2,
+        variable_declaration=_variables(case, xosc),
     )
     scenario_path = folder / f"{case.name}.xosc"
     scenario.write_xml(str(scenario_path))
@@ -85,6 +91,16 @@ def _parameters(case: Case, xosc: Any) -> Any:
     declarations = xosc.ParameterDeclarations()
     for name, value in sorted(case.parameters.items()):
         declarations.add_parameter(xosc.Parameter(name, xosc.ParameterType.double, str(value)))
+    return declarations
+
+
+def _variables(case: Case, xosc: Any) -> Any:
+    if not case.driver:
+        return None
+    declarations = xosc.VariableDeclarations()
+    double = xosc.ParameterType.double
+    declarations.add_variable(xosc.Variable(SET_SPEED, double, str(case.ego.set_speed)))
+    declarations.add_variable(xosc.Variable(ACC_ENABLED, double, "1.0"))
     return declarations
 
 
@@ -125,12 +141,14 @@ def _storyboard(case: Case, xosc: Any) -> Any:
         "stop",
     )
     board = xosc.StoryBoard(init, stop)
-    if any(a.actions for a in case.actors):
+    if any(a.actions for a in case.actors) or case.driver:
         story = xosc.Story(f"{case.name}_story")
         act = xosc.Act(f"{case.name}_act")
         for actor in case.actors:
             if actor.actions:
                 act.add_maneuver_group(_maneuvers(case, actor, xosc))
+        if case.driver:
+            act.add_maneuver_group(_driver(case.driver, xosc))
         story.add_act(act)
         board.add_story(story)
     return board
@@ -150,6 +168,22 @@ def _maneuvers(case: Case, actor: Actor, xosc: Any) -> Any:
     return group
 
 
+def _driver(script: tuple[DriverAction, ...], xosc: Any) -> Any:
+    group = xosc.ManeuverGroup("driver_group")
+    group.add_actor(EGO)
+    maneuver = xosc.Maneuver("driver_maneuver")
+    for index, action in enumerate(script):
+        name = f"driver_{index}"
+        event = xosc.Event(name, xosc.Priority.parallel)
+        event.add_trigger(_trigger(action.trigger, None, name, xosc))
+        event.add_action(f"{name}_set_speed", xosc.VariableSetAction(SET_SPEED, action.set_speed))
+        enabled = 1.0 if action.acc_enabled else 0.0
+        event.add_action(f"{name}_acc", xosc.VariableSetAction(ACC_ENABLED, enabled))
+        maneuver.add_event(event)
+    group.add_maneuver(maneuver)
+    return group
+
+
 def _action(case: Case, action: SpeedAction | LaneChangeAction, xosc: Any) -> Any:
     if isinstance(action, SpeedAction):
         shape = xosc.DynamicsShapes.step if action.shape == "step" else xosc.DynamicsShapes.linear
@@ -163,12 +197,14 @@ def _action(case: Case, action: SpeedAction | LaneChangeAction, xosc: Any) -> An
     return xosc.AbsoluteLaneChangeAction(lane_id(case, action.target_lane), dynamics)
 
 
-def _trigger(trigger: Trigger, actor: Actor, name: str, xosc: Any) -> Any:
+def _trigger(trigger: Trigger, actor: Actor | None, name: str, xosc: Any) -> Any:
+    """The OpenSCENARIO trigger; ``actor`` None (the driver's): SimulationTime only."""
     rule = getattr(xosc.Rule, trigger.rule)
     edge = xosc.ConditionEdge.rising
     if trigger.kind == "SimulationTime":
         condition = xosc.SimulationTimeCondition(trigger.value, rule)
         return xosc.ValueTrigger(name, trigger.delay, edge, condition)
+    assert actor is not None, trigger
     if trigger.kind == "RelativeDistance":
         condition = xosc.RelativeDistanceCondition(
             trigger.value, rule, xosc.RelativeDistanceType.longitudinal, EGO, freespace=True

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bench.env.driver import NO_DRIVER_INPUT
 from bench.env.mirror import mirror_ego, run_start
 from bench.env.sensors import (
     EgoPose,
@@ -122,6 +123,7 @@ class CatchupEnv:
             },
             # No signal on this road: every event says "dark", no stop line.
             "ENV_SPaT": {i: NO_SIGNAL for i in range(self.spat_events)},
+            "ENV_DriverInput": NO_DRIVER_INPUT,  # the route plan's v_des, as in the paper
         }
 
 

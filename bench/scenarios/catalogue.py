@@ -2,8 +2,10 @@
 
 The case's ego speed goes to the PLANT (with the road's grades and curvature as its
 ``--road``), the set speed and speed limit to the EPC, the case file and its parameters to
-the catalogue ENV node. Parameters are scenario options: ``--param decel=2`` (repeatable),
-so every process is rebuilt from the case as resolved with them.
+the catalogue ENV node. A case with a ``[[driver]]`` script gives the EPC the speed limit
+as its route plan instead: the driver's set speed, on ENV_DriverInput, caps it.
+Parameters are scenario options: ``--param decel=2`` (repeatable), so every process is
+rebuilt from the case as resolved with them.
 """
 
 from __future__ import annotations
@@ -56,6 +58,13 @@ def parse_params(text: str | None) -> dict[str, float]:
     return found
 
 
+def epc_args(case: Case) -> tuple[str, ...]:
+    """The route plan: the set speed, or with a driver script the speed limit (which the
+    EPC's desired speed defaults to) for the driver's set speed to cap."""
+    limit = ("--speed-limit", f"{case.road.speed_limit:g}")
+    return limit if case.driver else ("--desired-speed", f"{case.ego.set_speed:g}", *limit)
+
+
 def processes(
     case: Case, params: Mapping[str, float], seed: str, controller: str = "eco"
 ) -> tuple[ProcessSpec, ...]:
@@ -74,16 +83,7 @@ def processes(
             ),
         ),
         ProcessSpec("MAB", "ecu_firmware.mab", ("--controller", controller)),
-        ProcessSpec(
-            "EPC",
-            "ecu_firmware.epc",
-            (
-                "--desired-speed",
-                f"{case.ego.set_speed:g}",
-                "--speed-limit",
-                f"{case.road.speed_limit:g}",
-            ),
-        ),
+        ProcessSpec("EPC", "ecu_firmware.epc", epc_args(case)),
         ProcessSpec("ENV", "bench.catalogue.player", tuple(env_args)),
     )
 

@@ -3,6 +3,8 @@ traffic light and route plan.
 
 Route plan: ``--speed-limit`` is sent as SpeedLimit and, unless ``--desired-speed`` is
 given, as the eco-ACC's DesiredSpeed too (the urban case: v_des = the legal limit).
+The driver's set speed (ENV_DriverInput, :mod:`ecu_firmware.epc.driver`) caps that
+desired speed while the driver has the ACC on; missing, stale or off, it changes nothing.
 Traffic light: see :mod:`ecu_firmware.epc.spat` (``Valid 0`` when ENV_SPaT is missing,
 stale, inconsistent or dark); the route plan's GreenWaveMin / GreenWaveMax come from the
 same SPaT (:func:`ecu_firmware.epc.spat.green_wave`; 0 = no bound).
@@ -28,6 +30,7 @@ from ecu_firmware.epc.degraded import (
     radar_plausible,
     radar_usable,
 )
+from ecu_firmware.epc.driver import DriverInput, capped_desired_speed, decode_driver_input
 from ecu_firmware.epc.fusion import (
     NO_LEAD,
     FusionParams,
@@ -69,6 +72,7 @@ class EpcInputs:
     v2v_spacing: float
     ego_speed: float | None
     spat: list[MovementEvent] | None = None  # every event fresh, else None
+    driver: DriverInput | None = None  # ENV_DriverInput when fresh, else None
 
 
 @dataclass(frozen=True)
@@ -116,7 +120,8 @@ def decode_inputs(
     state = rx.latest("PLANT_VehicleState")
     ego = state.signals["VehicleSpeed"] if state and rx.valid("PLANT_VehicleState", now) else None
     spat = decode_spat(rx, now, spat_events)
-    return EpcInputs(radar, v2v[0] if v2v else None, v2v[1] if v2v else 0.0, ego, spat)
+    driver = decode_driver_input(rx, now)
+    return EpcInputs(radar, v2v[0] if v2v else None, v2v[1] if v2v else 0.0, ego, spat, driver)
 
 
 def compute(
@@ -124,15 +129,16 @@ def compute(
 ) -> tuple[Track | None, EpcOutputs]:
     """Pure: fusion, prediction and the traffic light from decoded inputs."""
     times = FORECAST_SPACING * np.arange(FORECAST_POINTS)
+    desired = capped_desired_speed(config.desired_speed, inputs.driver)
     light = traffic_light(
-        inputs.spat, speed=inputs.ego_speed, desired_speed=config.desired_speed, params=config.spat
+        inputs.spat, speed=inputs.ego_speed, desired_speed=desired, params=config.spat
     )
     wave = green_wave(
-        inputs.spat, speed=inputs.ego_speed, desired_speed=config.desired_speed, params=config.spat
+        inputs.spat, speed=inputs.ego_speed, desired_speed=desired, params=config.spat
     )
     if inputs.ego_speed is None:  # without our own speed, range rate means nothing
         lead = NO_LEAD
-        return None, EpcOutputs(lead, None, config.desired_speed, config.speed_limit, light, wave)
+        return None, EpcOutputs(lead, None, desired, config.speed_limit, light, wave)
     v2v_resampled = None
     v2v_now = None
     if inputs.v2v_points is not None:
@@ -141,7 +147,7 @@ def compute(
         v2v_now = float(inputs.v2v_points[0])
     track, lead = fuse(track, inputs.radar, v2v_now, inputs.ego_speed, now, params=config.fusion)
     forecast = forecast_speeds(lead, v2v_resampled, times, config.worst_case_decel)
-    return track, EpcOutputs(lead, forecast, config.desired_speed, config.speed_limit, light, wave)
+    return track, EpcOutputs(lead, forecast, desired, config.speed_limit, light, wave)
 
 
 def encode(out: EpcOutputs, forecast_frames: int) -> Outputs:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.env.driver import NO_DRIVER_INPUT
 from bench.env.mirror import mirror_ego, run_start
 from bench.env.sensors import EgoPose, LaneParams, RadarParams, lane_detection, radar_scan
 from bench.env.urban.build import BuildError
@@ -100,6 +101,7 @@ class UrbanEnv:
                 "LeadPresent": float(lead is not None),
                 "LeadSpeed": 0.0 if lead is None else lead.speed,
             },
+            "ENV_DriverInput": NO_DRIVER_INPUT,  # v_des is the speed limit (route plan)
         }
 
 
