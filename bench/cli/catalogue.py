@@ -100,9 +100,17 @@ def markdown(rows: list[tuple[Variant, JudgedRun, float]], controller: str) -> s
         impact_kmh = 3.6 * float(judged.metrics.get("impact_speed", 0.0))
         band = impact_speed_band(impact_kmh)
         out.append(f"| {variant.label} | impact speed band | {impact_kmh:.3g} km/h | - | {band} |")
-    out += ["", "| case | wall s | folder |", "|---|---|---|"]
-    out += [f"| {v.label} | {wall:.1f} | {j.run_dir.name} |" for v, j, wall in rows]
+    out += ["", "| case | wall s | folder | figure |", "|---|---|---|---|"]
+    out += [
+        f"| {v.label} | {wall:.1f} | {j.run_dir.name} | {figure_link(j)} |" for v, j, wall in rows
+    ]
     return "\n".join(out) + "\n"
+
+
+def figure_link(judged: JudgedRun) -> str:
+    """A Markdown link to the run's report.png, relative to catalogue.md (beside the runs)."""
+    figure = judged.run_dir / "report.png"
+    return f"[report.png]({judged.run_dir.name}/report.png)" if figure.exists() else "-"
 
 
 def main(args: argparse.Namespace) -> int:

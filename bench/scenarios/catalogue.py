@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bench.analysis.metrics import MESSAGES as REPORT_MESSAGES
-from bench.analysis.report import following_report
+from bench.analysis.report_catalogue import MESSAGES as REPORT_MESSAGES
+from bench.analysis.report_catalogue import catalogue_report
 from bench.analysis.signals import decode_messages
 from bench.catalogue.case import Case, CaseError, case_names, case_path, load_case
 from bench.catalogue.judge import case_metrics, judge
@@ -136,7 +136,7 @@ def build(
         series = decode_messages(context.messages, context.matrix, REPORT_MESSAGES)
         start, end = context.window
         windowed = {k: v.window(start, end) for k, v in series.items()}
-        following_report(windowed, start, path, f"canloop {PREFIX}{case.name}: {case.description}")
+        catalogue_report(windowed, start, path, f"canloop {PREFIX}{case.name}: {case.description}")
 
     return CatalogueScenario(
         name=f"{PREFIX}{case.name}",
