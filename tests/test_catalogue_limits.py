@@ -200,3 +200,14 @@ def test_total_variation_per_second() -> None:
     triangle = np.abs((t % 2.0) - 1.0)  # 1 unit down and 1 up every 2 s
     assert total_variation_per_second(t, triangle, since=0.0) == pytest.approx(1.0)
     assert total_variation_per_second(t, np.full_like(t, 3.0), since=2.0) == 0.0
+
+
+def test_traction_switches_count_only_where_the_mask_holds() -> None:
+    """In steady following only: drops between two masked samples, per masked minute."""
+    t = np.arange(0.0, 60.0, 0.02)
+    square = np.where(np.floor(t) % 2 == 0, 400.0, 0.0)  # a drop every 2 s
+    steady = t < 30.0
+    assert traction_switches_per_minute(t, square, where=steady) == pytest.approx(30.0, rel=0.05)
+    assert math.isnan(traction_switches_per_minute(t, square, where=np.zeros_like(t, bool)))
+    with pytest.raises(ValueError, match="where has shape"):
+        traction_switches_per_minute(t, square, where=steady[:-1])

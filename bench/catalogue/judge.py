@@ -3,9 +3,11 @@ shares and the case's own (by metric name, with success and acceptable bounds).
 
 Shared criteria (ACC remit): no contact; the ISO 15622 / 22179 limits on automatic
 deceleration (2 s mean) and negative jerk (1 s mean), as the worst ratio of measured to
-limit (bench.catalogue.limits); a steady-state time gap of at least 0.8 s; every message at
-its DBC rate. Cases beyond an ACC's remit report their impact speed instead of failing on
-contact (Euro NCAP's way: bands of impact speed).
+limit (bench.catalogue.limits); a steady-state time gap of at least 0.8 s; at most
+``limits.MAX_TRACTION_SWITCHES_PER_MIN`` traction-to-coast switches a minute in steady
+following (a drivability bound of this project's); every message at its DBC rate. Cases
+beyond an ACC's remit report their impact speed instead of failing on contact (Euro NCAP's
+way: bands of impact speed).
 """
 
 from __future__ import annotations
@@ -38,6 +40,9 @@ RATE_TOLERANCE = 0.05
 STEADY_SPEED_DIFFERENCE = 0.5  # m/s
 STEADY_ACCEL = 0.3  # m/s²
 SWING_FROM = 5.0  # s into RUN: the start's own transient is not the lead's doing
+TRACTION_CHATTER = "traction-to-coast switches in steady following"
+# Shared criteria that do not apply (pass, "no steady following") when never measurable.
+STEADY_ONLY = ("steady_time_gap", "traction_switches_per_min")
 
 
 def case_metrics(context: RunContext) -> dict[str, Any]:
@@ -63,6 +68,11 @@ def case_metrics(context: RunContext) -> dict[str, Any]:
     time_gap = truth["TrueGap"][steady] / v_at_truth[steady]
     table = rates.rate_table(context.messages, context.matrix, start + WARMUP, end)
     steady_since = float(truth.t[steady][0]) if steady.any() else end
+    steady_at_command = (
+        np.interp(command.t, truth.t, steady.astype(float)) > 0.5
+        if len(truth)
+        else np.zeros(len(command), dtype=bool)
+    )
     lead_speed = truth["LeadSpeed"][present]
     ego_with_lead = v_at_truth[present]
     settled = truth.t[present] >= truth.t[0] + SWING_FROM if present.any() else present[present]
@@ -90,8 +100,9 @@ def case_metrics(context: RunContext) -> dict[str, Any]:
         "jerk_limit_ratio": jerk.worst_ratio,
         "steady_time_gap": float(time_gap.min()) if time_gap.size else math.nan,
         "steady_seconds": float(np.sum(np.diff(truth.t)[steady[1:]])) if len(truth) > 1 else 0.0,
+        # Traction-to-coast switches a minute while following steadily (nan: never).
         "traction_switches_per_min": limits.traction_switches_per_minute(
-            command.t, command["TractionForceReq"], since=steady_since
+            command.t, command["TractionForceReq"], since=steady_since, where=steady_at_command
         ),
         # Each change of the driver's set speed (nan: none): the slowest to reach, the worst
         # overshoot (bench.catalogue.set_speed).
@@ -116,6 +127,12 @@ def shared_criteria(case: Case) -> list[Criterion]:
             Criterion(
                 "steady-state time gap", "steady_time_gap", Bound(low=MIN_TIME_GAP), units="s"
             ),
+            Criterion(
+                TRACTION_CHATTER,
+                "traction_switches_per_min",
+                Bound(high=limits.MAX_TRACTION_SWITCHES_PER_MIN),
+                units="1/min",
+            ),
             *found,
         ]
     return found
@@ -124,7 +141,8 @@ def shared_criteria(case: Case) -> list[Criterion]:
 def judge(case: Case, metrics: dict[str, Any]) -> Verdicts:
     """criterion name -> (passed, measured, limit as text). A criterion whose metric could
     not be measured (nan: e.g. no steady following in a stop case) passes as not applicable
-    only when it is the shared time-gap one; a case's own criteria must be measurable."""
+    only when it is a shared steady-following one (time gap, traction chatter); a case's own
+    criteria must be measurable."""
     verdicts: Verdicts = {}
     for criterion in (*shared_criteria(case), *case.criteria):
         if criterion.metric not in metrics:
@@ -134,7 +152,7 @@ def judge(case: Case, metrics: dict[str, Any]) -> Verdicts:
             )
         measured = float(metrics[criterion.metric])
         limit = criterion.success.text() + (f" {criterion.units}" if criterion.units else "")
-        if math.isnan(measured) and criterion.metric == "steady_time_gap":
+        if math.isnan(measured) and criterion.metric in STEADY_ONLY:
             verdicts[f"{criterion.name} (no steady following)"] = (True, measured, limit)
             continue
         passed = criterion.success.holds(measured)

@@ -188,21 +188,44 @@ def steady_time_gap(
     return float(np.min(gaps[use] / speed[use]))
 
 
+# Traction-to-coast switches in steady following: at most this many a minute (this project's
+# drivability bound, not a standard's): a steady cruise holds its traction force, and one
+# surge every 30 s is already more than a driver accepts from an ACC that follows a steady
+# lead. The catch-up's eco-ACC switched about once a second (~60 a minute).
+MAX_TRACTION_SWITCHES_PER_MIN = 2.0
+
+
 def traction_switches_per_minute(
-    t: npt.ArrayLike, traction: npt.ArrayLike, threshold: float = 50.0, since: float = 0.0
+    t: npt.ArrayLike,
+    traction: npt.ArrayLike,
+    threshold: float = 50.0,
+    since: float = 0.0,
+    where: npt.ArrayLike | None = None,
 ) -> float:
     """How often the traction request drops from above ``threshold`` (N) to at or below it
-    (a traction-to-coast switch), per minute of the window t >= ``since``.
+    (a traction-to-coast switch), per minute of the window t >= ``since``; with ``where``
+    (a boolean per sample, e.g. steady following) only drops between two such samples
+    count, per minute of the time between such pairs.
 
     A drivability measure: each drop is a surge the occupants feel, and in steady following
     a smooth controller holds a steady traction force instead. nan if the window is shorter
-    than two samples.
+    than two samples (or ``where`` holds for no pair).
     """
     times, force = _window(t, traction, since)
     if times.size < 2:
         return math.nan
-    drops = int(np.count_nonzero((force[:-1] > threshold) & (force[1:] <= threshold)))
-    return 60.0 * drops / float(times[-1] - times[0])
+    keep = np.ones(times.size, dtype=bool)
+    if where is not None:
+        mask = np.asarray(where, dtype=bool)
+        if mask.shape != np.shape(t):
+            raise ValueError(f"where has shape {mask.shape}, t has {np.shape(t)}")
+        keep = mask[np.asarray(t, dtype=np.float64) >= since]
+    pair = keep[:-1] & keep[1:]
+    duration = float(np.sum(np.diff(times)[pair]))
+    if duration <= 0.0:
+        return math.nan
+    drops = int(np.count_nonzero(pair & (force[:-1] > threshold) & (force[1:] <= threshold)))
+    return 60.0 * drops / duration
 
 
 def total_variation_per_second(t: npt.ArrayLike, x: npt.ArrayLike, since: float) -> float:
