@@ -2,9 +2,10 @@
 (deterministic), judged by the case's criteria. A case the controller fails today is an
 expected failure with the reason measured (strict: a fix makes the test say so).
 
-Five cases run here, chosen to cover the vocabulary: a swept SpeedAction (the lead brakes
+Six cases run here, chosen to cover the vocabulary: a swept SpeedAction (the lead brakes
 at 3 m/s²), a curve (ISO 15622 class II), a LaneChangeAction on a distance trigger (R157
-cut-in), steady following at 25 m/s, and a stationary target (a known failure).
+cut-in), steady following at 25 m/s, a stationary target and the driver's set-speed script
+(ENV_DriverInput; both known failures).
 ``canloop catalogue --run --sweep`` runs the whole catalogue (README).
 """
 
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from bench.catalogue.judge import TRACTION_CHATTER
 from bench.harness.scenario_run import run_scenario
 from bench.scenarios import SCENARIOS
 from bench.scenarios.catalogue import PREFIX
@@ -25,6 +27,19 @@ STATIONARY_ONSET_JERK = (
     "-0.15 to -3.9 m/s² within 0.4 s: a 1 s mean negative jerk of 3.7 m/s³ against the "
     "2.8 m/s³ ISO limit at that speed (ratio 1.34)"
 )
+
+SET_SPEED_COAST = (
+    "lowered from 30 to 20 m/s, the eco-ACC coasts (its braking penalty) at about 0.2 m/s²: "
+    "47.8 s to reach 20.5 m/s, then past it to 18.7 m/s (1.3 m/s under) at the end of RUN"
+)
+
+# The eco-ACC's traction request drops to ~0 N about once a second while it follows a steady
+# lead (measured 50 a minute in acc_approach_slower against the bound of 2; the IDM baseline
+# 0): the cases here that follow a lead steadily fail that criterion until the controller is
+# fixed (the cut-in at 2 m/s: 0 a minute, its following is not steady long enough).
+KNOWN_FAILURES = {
+    case: {TRACTION_CHATTER} for case in ("fsra_lead_brake", "acc_curve", "acc_steady_follow")
+}
 
 CASES = [
     pytest.param("fsra_lead_brake", "decel=3", id="fsra_lead_brake[decel=3]"),
@@ -38,6 +53,12 @@ CASES = [
         None,
         id="acc_approach_stopped",
         marks=pytest.mark.xfail(strict=True, reason=STATIONARY_ONSET_JERK),
+    ),
+    pytest.param(
+        "acc_set_speed_step",
+        None,
+        id="acc_set_speed_step",
+        marks=pytest.mark.xfail(strict=True, reason=SET_SPEED_COAST),
     ),
 ]
 
@@ -62,4 +83,6 @@ def test_the_case_passes_its_criteria(
     )
     print(table)
     assert (tmp_path / "run" / "report.png").stat().st_size > 10_000
-    assert judged.passed, table
+    failing = {name for name, (ok, _measured, _limit) in judged.verdicts.items() if not ok}
+    # Known, measured failures fail (strict: a fix makes this say so), nothing else does.
+    assert failing == KNOWN_FAILURES.get(case, set()), table
