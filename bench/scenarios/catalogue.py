@@ -15,11 +15,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from bench.analysis.report_catalogue import MESSAGES as REPORT_MESSAGES
-from bench.analysis.report_catalogue import catalogue_report
 from bench.analysis.signals import decode_messages
 from bench.catalogue.case import Case, CaseError, case_names, case_path, load_case
 from bench.catalogue.judge import case_metrics, judge
+from bench.catalogue.report import MESSAGES as REPORT_MESSAGES
+from bench.catalogue.report import catalogue_report
 from bench.scenarios.base import RunContext, Scenario, ScenarioOption, ScenarioOptionError, Verdicts
 from bench.scenarios.processes import ProcessSpec
 from plant.road import format_road_spec
