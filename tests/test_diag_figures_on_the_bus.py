@@ -90,23 +90,34 @@ def test_a_4095_byte_block_round_trips_byte_for_byte(mab) -> None:  # type: igno
         observer.set_filters(
             [{"can_id": i, "can_mask": 0x7FF} for i in (MAB.request_id, MAB.response_id)]
         )
-        client.change_session(3)
+        # Read while the transfers run: a listener that reads only afterwards holds 1172
+        # frames in its queue, and the embedded bus drops for a reader that falls behind
+        # (it did once, on a loaded host: the observer had the write but not the reply).
+        seen: list[can.Message] = []
+        notifier = can.Notifier(observer, [seen.append], timeout=0.01)
         try:
-            client.unlock_security_access(1)
-            started = time.monotonic()
-            client.write_data_by_identifier(BLOCK.ident, data)
-            read_back = client.read_data_by_identifier_first(BLOCK.ident)
-            took = time.monotonic() - started
+            client.change_session(3)
+            try:
+                client.unlock_security_access(1)
+                started = time.monotonic()
+                client.write_data_by_identifier(BLOCK.ident, data)
+                read_back = client.read_data_by_identifier_first(BLOCK.ident)
+                took = time.monotonic() - started
+            finally:
+                client.change_session(1)
+
+            def both_done() -> bool:
+                return all(
+                    len(transfers(list(seen), can_id, ISOTP_MAX_MESSAGE)) >= 1
+                    for can_id in (MAB.request_id, MAB.response_id)
+                )
+
+            deadline = time.monotonic() + 5.0
+            while not both_done() and time.monotonic() < deadline:
+                time.sleep(0.05)  # polling the listener's progress, with a deadline
         finally:
-            client.change_session(1)
-
-        def both_done(frames: list[can.Message]) -> bool:
-            return all(
-                len(transfers(frames, can_id, ISOTP_MAX_MESSAGE)) >= 1
-                for can_id in (MAB.request_id, MAB.response_id)
-            )
-
-        frames = _frames_until(observer, both_done, within=5.0)
+            notifier.stop()
+        frames = list(seen)
     assert read_back == data  # byte for byte, through both directions of the ECU's port
     sent = transfers(frames, MAB.request_id, ISOTP_MAX_MESSAGE)
     received = transfers(frames, MAB.response_id, ISOTP_MAX_MESSAGE)

@@ -45,7 +45,14 @@ def test_real_time_kill_hang_and_restart_are_noticed_and_recorded(
         ]
     }
     run = run_following(
-        plan, tmp_path, matrix, run_time=6.0, processes=DEMO_PROCESSES, clock="real"
+        # 9 s: the PLANT restarted at 3 s is a new process (1.4-1.5 s to start on an idle
+        # machine here, three times that at load average 6) and must be back before RUN ends.
+        plan,
+        tmp_path,
+        matrix,
+        run_time=9.0,
+        processes=DEMO_PROCESSES,
+        clock="real",
     )
     assert run.result.ok, run.result.aborted  # expected exits do not abort the run
     summary = json.loads((run.result.run_dir / "summary.json").read_text())
