@@ -88,7 +88,13 @@ def test_the_matrix_reads_each_message_profile(profiles: Matrix) -> None:
 
 def test_canloop_dbc_keeps_the_canloop_profile(matrix: Matrix) -> None:
     protected = [spec for spec in matrix.messages if spec.protection is not None]
-    assert len(protected) == 4
+    assert sorted(spec.name for spec in protected) == [
+        "ENV_DriverInput",
+        "EPC_Lead",
+        "MAB_LongCmd",
+        "MAB_SteerCmd",
+        "PLANT_VehicleState",
+    ]
     assert {spec.protection.profile for spec in protected} == {e2e.CANLOOP}  # type: ignore[union-attr]
 
 
