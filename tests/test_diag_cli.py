@@ -192,7 +192,15 @@ def test_read_dtc_shows_a_missing_vehicle_state_and_clear_dtc_clears_it(bench: B
 
 
 def test_the_epc_without_its_inputs_has_their_dtcs(bench: Bench, diag) -> None:  # type: ignore[no-untyped-def]
+    """Alone on its bus the EPC hears none of its inputs. Until the bench says RUN that is
+    a partner still booting, not a fault; from RUN on, every input it never heard is."""
     missing = {d.display for d in EPC.dtcs.values() if d.check.startswith("timeout:")}
+    status, out, _ = diag("read-dtc", "--ecu", "EPC", "--bus", bench.epc, "--json")
+    assert status == 0 and not missing & _codes(json.loads(out)), out
+    control = Matrix.load().get("BENCH_Control")
+    with can.Bus(interface="canloop", channel=bench.epc.removeprefix("canloop:")) as bus:
+        data = control.encode({"ScenarioState": 1, "SimTime": 0.0})
+        bus.send(can.Message(arbitration_id=control.frame_id, data=data, is_extended_id=False))
     answer = _poll(
         diag,
         ("read-dtc", "--ecu", "EPC", "--bus", bench.epc),

@@ -100,3 +100,19 @@ def test_the_applications_own_checks_report_too(bench: Bench) -> None:
     assert bench.status("fallback") & TEST_FAILED
     assert bench.status("solver_failure") & 0x40 == 0  # tested and passed
     assert bench.status("solver_overrun") & 0x40  # not reported: not tested this cycle
+
+
+def test_a_message_not_yet_received_is_missing_only_once_the_bench_says_run(
+    bench: Bench, matrix: Matrix
+) -> None:
+    """A partner that boots later is not missing (in real time the PLANT started 0.5 s
+    before the MAB and confirmed the MAB's commands missing in every make demo); once the
+    bench says RUN every node is up, and a message never seen is."""
+    lead = "timeout:EPC_Lead"  # never sent in this bench
+    bench.run(1.0)
+    assert bench.status(lead) == CLEARED  # not tested: no RUN yet
+    control = TxState([matrix.get("BENCH_Control")])
+    control.update("BENCH_Control", {"ScenarioState": 1})
+    bench.rx.feed(control.frames("BENCH_Control", bench.t)[0], bench.t)
+    bench.run(0.3)
+    assert bench.status(lead) & (TEST_FAILED | CONFIRMED) == TEST_FAILED | CONFIRMED

@@ -5,7 +5,10 @@ A DTC's ``check`` (dbc/diag/<ecu>.toml) names what reports it:
 - ``timeout:MSG`` — COM's receive timeout: failed while MSG (any instance of a multiplexed
   one) is missing or timed out, as the node's own state judges it
   (``Receiver.invalid_messages``); not tested where COM does not supervise MSG (a message
-  this node's configuration does not expect, e.g. SPaT in a scenario without signals);
+  this node's configuration does not expect, e.g. SPaT in a scenario without signals); and
+  for a message not yet received since the node's (re)start, not tested until the bench
+  says RUN (AUTOSAR COM's first timeout, in the bench's terms: a partner that boots later
+  is not missing; after RUN, every node is up and a message never seen is);
 - ``crc:MSG``, ``counter:MSG``, ``length:MSG``, ``range:MSG``, ``secoc:MSG`` — COM's receive
   checks: failed in a cycle in which a frame of MSG was rejected for that reason, passed in
   one in which MSG was accepted and none was rejected, not tested otherwise;
@@ -21,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
+from canloop.com.node import CONTROL_MESSAGE, ScenarioState
 from canloop.com.rx import Receiver
 from canloop.diag.description import DiagDescription
 from canloop.diag.fault_memory import FaultMemory
@@ -54,6 +58,9 @@ class Supervision:
         rx = self.receiver()
         app = self.app_checks(now)
         invalid = set(rx.invalid_messages(now))
+        control = rx.latest(CONTROL_MESSAGE)
+        running = control is not None and control.signals["ScenarioState"] != ScenarioState.INIT
+        seen = {name for name, _ in rx.snapshots}
         accepted: dict[str, int] = {}  # frames accepted so far, per message (all instances)
         for (name, _), snap in rx.snapshots.items():
             accepted[name] = accepted.get(name, 0) + snap.count
@@ -61,7 +68,10 @@ class Supervision:
             kind, _, message = dtc.check.partition(":")
             result: bool | None
             if kind == "timeout":
-                result = (message in invalid) if message in rx.timeouts else None
+                if message not in rx.timeouts or (message not in seen and not running):
+                    result = None  # not supervised here / its sender may still be booting
+                else:
+                    result = message in invalid
             elif kind in RECEIVE_CHECKS:
                 failures = rx.failures.get((message, kind), 0)
                 before = self._seen.get((message, kind), 0)
