@@ -27,6 +27,7 @@ from typing import Any, cast
 import can
 from udsoncan.Response import Response
 from udsoncan.services.ReadDTCInformation import ReadDTCInformation
+from udsoncan.typing import ClientConfig
 
 from canloop.diag.description import DiagDescription
 from canloop.diag.fault_memory import (
@@ -130,10 +131,15 @@ def plan_requests(found: Iterable[int]) -> list[Request]:
 
 
 def interpret(
-    description: DiagDescription, request: Request, payload: bytes, memory: EcuFaultMemory
+    description: DiagDescription,
+    request: Request,
+    payload: bytes,
+    memory: EcuFaultMemory,
+    config: ClientConfig | None = None,
 ) -> list[Request]:
     """Fold the reply ``payload`` to ``request`` into ``memory``; the requests that follow
-    from it. A negative reply, or one udsoncan cannot read, sets ``memory.error``."""
+    from it. A negative reply, or one udsoncan cannot read, sets ``memory.error``.
+    ``config``: the description's udsoncan configuration, if the caller has it already."""
     response = Response.from_payload(payload)
     if not response.valid:
         memory.error = f"invalid reply to {request}: {response.invalid_reason}"
@@ -144,7 +150,7 @@ def interpret(
             f"ReadDTCInformation 0x{request.subfunction:02X}"
         )
         return []
-    config = udsoncan_config(description)
+    config = config or udsoncan_config(description)
     try:
         ReadDTCInformation.interpret_response(
             response,
@@ -207,6 +213,7 @@ class FaultMemoryReadout:
             )
             for d in descriptions
         }
+        self._configs = {d.ecu: udsoncan_config(d) for d in descriptions}  # once, not per reply
         self._by_response_id = {d.response_id: d.ecu for d in descriptions}
         self.ids = frozenset(self._by_response_id)
         self.results = {d.ecu: EcuFaultMemory(d.ecu) for d in descriptions}
@@ -241,7 +248,9 @@ class FaultMemoryReadout:
             if len(payload) >= 3 and payload[0] == 0x7F and payload[2] == RESPONSE_PENDING:
                 self._deadline = now + self.descriptions[ecu].p2_star_s
                 continue
-            follow = interpret(self.descriptions[ecu], request, payload, self.results[ecu])
+            follow = interpret(
+                self.descriptions[ecu], request, payload, self.results[ecu], self._configs[ecu]
+            )
             self._queue.extendleft((ecu, r) for r in reversed(follow))
             if not follow and self.results[ecu].error is None and not self._pending(ecu):
                 self.results[ecu].complete = True
