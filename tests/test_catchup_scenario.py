@@ -124,18 +124,16 @@ def test_real_time_deadline_misses_are_none(catchup_realtime) -> None:  # type: 
     # A step longer than its period in CPU time is the application's miss; slots skipped on
     # the wall clock beyond those are the OS's (canloop.com.node) and are only reported.
     #
-    # The MAB's MPC runs inside its 20 ms step with its own 50 ms budget (an overrun of
-    # that is a fallback, test_real_time_mpc_solves_stay_inside_their_budget): a step over
-    # its period because a solve within budget ran in it is that design, judged there, not
-    # a second miss. Measured: a 32.3 ms solve made a 33.9 ms step, 80 s into RUN.
+    # The MAB's MPC is its own 100 ms task (ecu_firmware.mab.mpc_task), with its own 50 ms
+    # budget (test_real_time_mpc_solves_stay_inside_their_budget): however long a solve
+    # takes, it is not in the 20 ms step. Before, a 32.3 ms solve made a 33.9 ms step.
     _result, summary, _out = catchup_realtime
     misses = {name: r["stats"]["deadline_misses"] for name, r in summary["nodes"].items()}
     mab = summary["nodes"]["MAB"]["stats"]
-    solve_max, step_max = mab["app"]["solve_time_max_ms"], mab["step_cpu_ms"]["max"]
-    budget_ms = LongConfig().solve_budget * 1e3
-    print("deadline misses", misses, f"MAB longest step {step_max:.1f} ms, solve {solve_max:.1f}")
-    if misses["MAB"]["application"] and solve_max <= budget_ms and step_max <= solve_max + 2.0:
-        misses["MAB"] = {**misses["MAB"], "application": 0}  # the solve's, within budget
+    task = mab["app"]["mpc_task"]
+    print("deadline misses", misses, f"MAB longest step {mab['step_cpu_ms']['max']:.1f} ms, "
+          f"longest solve {mab['app']['solve_time_max_all_ms']:.1f} ms; MPC task {task}")  # fmt: skip
+    assert task["threaded"] and task["releases"] > 0
     assert {m["application"] for m in misses.values()} == {0}, misses
 
 

@@ -28,13 +28,17 @@ from ecu_firmware.mab.baseline import IdmParams, baseline_step
 from ecu_firmware.mab.eco_speed import GreenWaveRange
 from ecu_firmware.mab.lane_keeping import LaneGains, LaneMeasurement, LaneState, lane_keeping_step
 from ecu_firmware.mab.longitudinal import (
+    OVERRUN,
     LongCommand,
     LongConfig,
     LongInputs,
     LongState,
     bounded_deceleration,
-    longitudinal_step,
+    plan_hold_command,
+    prepare,
+    take_up,
 )
+from ecu_firmware.mab.mpc_task import MpcTask
 from ecu_firmware.mab.plausibility import InputSupervisor
 from ecu_firmware.mab.traffic_light import LightMessage
 
@@ -126,7 +130,11 @@ class MabApp:
         *,
         controller: str = "eco",
         publish_solve_time: bool = True,
+        threaded_mpc: bool = False,
     ) -> None:
+        """``threaded_mpc``: the MPC as its own task on a worker thread (real time); else
+        solved inside the 20 ms step (virtual time, unit tests): see
+        :mod:`ecu_firmware.mab.mpc_task`."""
         if controller not in CONTROLLERS:
             raise ValueError(f"--controller must be one of {CONTROLLERS}, got {controller!r}")
         # In virtual time the trace must be reproducible byte for byte, so the measured
@@ -140,6 +148,11 @@ class MabApp:
         self.idm = IdmParams(model=self.config.model)
         # The MPC is built once (warm-started from call to call), and only if it is used.
         self.mpc = EcoAccMpc(self.config.model) if controller == "eco" else None
+        self.mpc_task = MpcTask(
+            self._timed_solve, threaded=threaded_mpc, take_up_wait=self.period / 2
+        )
+        self._released: tuple[LongState, float] | None = None  # the pending solve's
+        self.hung_fallbacks = 0  # MPC periods that fell back because a solve never ended
         self.forecast_frames = len(matrix.get("EPC_LeadForecast").mux_values)
         self.long_state = LongState()
         self.supervisor = InputSupervisor()  # plausibility of the inputs (docs/safe_states.md)
@@ -156,8 +169,8 @@ class MabApp:
         constraint all take it from the model parameters, so the solver is rebuilt with
         them (its handle is made from the parameters; the compiled library stays)."""
         gap = self.calibration["time_headway"]
-        if gap == self.config.model.time_headway:
-            return
+        if gap == self.config.model.time_headway or self.mpc_task.pending:
+            return  # while a solve runs on the old solver, the new one waits a step
         model = replace(self.config.model, time_headway=gap)
         self.config = replace(self.config, model=model)
         self.idm = IdmParams(model=model)
@@ -180,6 +193,8 @@ class MabApp:
 
     def reset(self) -> None:
         """ECUReset: the application starts again (the calibration, like NVRAM, stays)."""
+        self.mpc_task.wait()  # the solver is not reset under a running solve
+        self._released = None
         if self.mpc is not None:
             self.mpc.reset()
         self.long_state = LongState()
@@ -206,7 +221,12 @@ class MabApp:
 
     def stats(self) -> dict[str, object]:
         """MPC solve CPU time over the run (ms), for the bench summary."""
-        implausible = {"implausible": self.supervisor.stats()}
+        self.mpc_task.wait(timeout=1.0)  # a solve still running at the stop ends first
+        self.mpc_task.close()
+        implausible = {
+            "implausible": self.supervisor.stats(),
+            "mpc_task": {**self.mpc_task.stats(), "hung_fallbacks": self.hung_fallbacks},
+        }
         if not self.solve_times:
             return {"solves": 0, **implausible}
         every = np.asarray(self.solve_times) * 1e3
@@ -230,9 +250,7 @@ class MabApp:
             rx, decode_long_inputs(rx, now, self.forecast_frames), now
         )
         if self.controller == "eco":
-            self.long_state, self.command = longitudinal_step(
-                self.long_state, inputs, now, self._timed_solve, self.config
-            )
+            self._release(inputs, now)
             return
         started = time.thread_time()
         self.long_state, command = baseline_step(
@@ -240,7 +258,46 @@ class MabApp:
         )
         self.command = replace(command, solve_time=time.thread_time() - started)
 
+    def _release(self, inputs: LongInputs, now: float) -> None:
+        """The 100 ms task's release (see :mod:`ecu_firmware.mab.mpc_task`)."""
+        state, todo = prepare(self.long_state, inputs, now, self.config)
+        if isinstance(todo, LongCommand):  # a fallback needs no solve, and does not wait
+            self.mpc_task.discard()  # nor is a solve of older inputs applied after it
+            self._released = None
+            self.long_state, self.command = state, todo
+            return
+        if self.mpc_task.pending:
+            self.mpc_task.skip()
+            return
+        self._released = (state, now)
+        result = self.mpc_task.release(todo)
+        if result is not None:
+            self._take_up(result, now)
+
+    def _take_up(self, result: MpcResult, now: float) -> None:
+        assert self._released is not None
+        state, released = self._released
+        self._released = None
+        self.long_state, self.command = take_up(state, result, released, now, self.config)
+
+    def _follow_the_running_solve(self, now: float) -> None:
+        """Between a release and its late result: take the result up once it is there; a
+        solve older than ``plan_hold`` is hung, and the command falls back (the shifted
+        plan has expired by then: the bounded deceleration)."""
+        if self._released is None:
+            return
+        result = self.mpc_task.poll()
+        if result is not None:
+            self._take_up(result, now)
+            return
+        released = self._released[1]
+        if now - released >= self.config.plan_hold and not self.command.fallback:
+            self.hung_fallbacks += 1
+            traction, brake = plan_hold_command(self.long_state, now, self.config)
+            self.command = LongCommand(traction, brake, True, OVERRUN, 0, now - released)
+
     def step(self, now: float, rx: Receiver) -> Outputs:
+        self._follow_the_running_solve(now)
         self._apply_calibration()
         if now >= self.next_mpc:
             self.next_mpc = now + self.config.mpc_period
@@ -281,4 +338,5 @@ def from_arguments(matrix: Matrix, args: argparse.Namespace) -> MabApp:
         LongConfig(solve_budget=budget),
         controller=args.controller,
         publish_solve_time=not virtual,
+        threaded_mpc=not virtual,
     )

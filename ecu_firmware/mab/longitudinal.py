@@ -1,7 +1,9 @@
 """The MAB's longitudinal function: eco-ACC MPC with a documented safe fallback.
 
 Every ``mpc_period`` the MPC is solved from decoded CAN inputs; its first input is held
-(and sent every 20 ms) until the next solve.
+(and sent every 20 ms) until the next solve. One period is two pure halves, :func:`prepare`
+(the fallback, or the problem to solve) and :func:`take_up` (the command from the solve), so
+that the solve itself can run as the MAB's own 100 ms task (:mod:`ecu_firmware.mab.mpc_task`).
 
 Fallback (FallbackActive = 1), by cause:
 - *stale or invalid inputs* (PLANT_VehicleState, EPC_Lead or EPC_RoutePlan timed out): the
@@ -259,10 +261,11 @@ def track_light(
     return replace(state, plan=None), LongCommand(0.0, -decel * config.mass, True, NOT_RUN, 0, 0.0)
 
 
-def longitudinal_step(
-    state: LongState, inputs: LongInputs, now: float, solve: Solver, config: LongConfig
-) -> tuple[LongState, LongCommand]:
-    """One MPC period: solve, or fall back (see the module docstring)."""
+def prepare(
+    state: LongState, inputs: LongInputs, now: float, config: LongConfig
+) -> tuple[LongState, LongCommand | MpcInput]:
+    """The first half of one MPC period: the fallback command when no solve is needed (stale
+    inputs, a lost traffic light), else the problem to solve (see the module docstring)."""
     if inputs_stale(inputs):
         traction, brake = bounded_deceleration(config)
         return LongState(None, state.light), LongCommand(traction, brake, True, NOT_RUN, 0, 0.0)
@@ -270,25 +273,50 @@ def longitudinal_step(
     if lost_light is not None:
         return replace(state, glide=GlideMode.OFF), lost_light
     state, inp = cut_in_relief(state, mpc_input(inputs, config), inputs, config)
-    state, inp = eco_reference(state, inp, inputs, config)
-    result = solve(inp)
+    return eco_reference(state, inp, inputs, config)
+
+
+def take_up(
+    state: LongState, result: MpcResult, released: float, now: float, config: LongConfig
+) -> tuple[LongState, LongCommand]:
+    """The second half: the command from a solve of the problem posed at ``released``,
+    taken up at ``now`` (later when the MPC task's result came after its release's step,
+    see :mod:`ecu_firmware.mab.mpc_task`): the plan's input for ``now``, or the fallback
+    on solver trouble (see the module docstring)."""
     overrun = result.solve_time > config.solve_budget
     if result.status in USABLE and not overrun:
-        plan = Plan(now, result.traction_plan, result.brake_plan)
+        plan = Plan(released, result.traction_plan, result.brake_plan)
+        traction, brake = result.traction_force, result.brake_force
+        if now > released:
+            traction, brake = _planned_input(plan, now, config)
         command = LongCommand(
-            result.traction_force,
-            result.brake_force,
-            False,
-            int(result.status),
-            result.iterations,
-            result.solve_time,
+            traction, brake, False, int(result.status), result.iterations, result.solve_time
         )
         return replace(state, plan=plan), command
     status = OVERRUN if overrun else int(result.status)
-    if state.plan is not None and now - state.plan.time < config.plan_hold:
-        k = min(math.floor((now - state.plan.time) / config.dt), len(state.plan.traction) - 1)
-        traction, brake = float(state.plan.traction[k]), float(state.plan.brake[k])
-    else:
-        traction, brake = bounded_deceleration(config)
+    traction, brake = plan_hold_command(state, now, config)
     command = LongCommand(traction, brake, True, status, result.iterations, result.solve_time)
     return state, command
+
+
+def _planned_input(plan: Plan, now: float, config: LongConfig) -> tuple[float, float]:
+    k = min(math.floor((now - plan.time) / config.dt), len(plan.traction) - 1)
+    return float(plan.traction[k]), float(plan.brake[k])
+
+
+def plan_hold_command(state: LongState, now: float, config: LongConfig) -> tuple[float, float]:
+    """The fallback on solver trouble: the shifted previous plan while it is younger than
+    ``plan_hold``, after that the bounded deceleration."""
+    if state.plan is not None and now - state.plan.time < config.plan_hold:
+        return _planned_input(state.plan, now, config)
+    return bounded_deceleration(config)
+
+
+def longitudinal_step(
+    state: LongState, inputs: LongInputs, now: float, solve: Solver, config: LongConfig
+) -> tuple[LongState, LongCommand]:
+    """One MPC period with the solve inside it: prepare, solve, take up at once."""
+    state, todo = prepare(state, inputs, now, config)
+    if isinstance(todo, LongCommand):
+        return state, todo
+    return take_up(state, solve(todo), now, now, config)
