@@ -131,8 +131,9 @@ def test_real_time_deadline_misses_are_none(catchup_realtime) -> None:  # type: 
     misses = {name: r["stats"]["deadline_misses"] for name, r in summary["nodes"].items()}
     mab = summary["nodes"]["MAB"]["stats"]
     task = mab["app"]["mpc_task"]
+    longest_solve = mab["app"]["solve_time_max_all_ms"]
     print("deadline misses", misses, f"MAB longest step {mab['step_cpu_ms']['max']:.1f} ms, "
-          f"longest solve {mab['app']['solve_time_max_all_ms']:.1f} ms; MPC task {task}")  # fmt: skip
+          f"longest solve {longest_solve:.1f} ms; MPC task {task}")  # fmt: skip
     assert task["threaded"] and task["releases"] > 0
     assert {m["application"] for m in misses.values()} == {0}, misses
 

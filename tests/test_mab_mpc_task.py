@@ -69,8 +69,10 @@ def test_prepare_then_take_up_is_the_sequential_step() -> None:
         solve = solver(result())
         whole = longitudinal_step(LongState(), inputs, 1.0, solve, CONFIG)
         state, todo = prepare(LongState(), inputs, 1.0, CONFIG)
-        halves = (state, todo) if not isinstance(todo, MpcInput) else take_up(
-            state, solver(result())(todo), 1.0, 1.0, CONFIG
+        halves = (
+            (state, todo)
+            if not isinstance(todo, MpcInput)
+            else take_up(state, solver(result())(todo), 1.0, 1.0, CONFIG)
         )
         assert halves[1] == whole[1]
         assert (halves[0].plan is None) == (whole[0].plan is None)

@@ -40,6 +40,7 @@ FORCE_MEDIAN_N = 50.0
 FORCE_P90_N = 400.0
 COMMAND_PERIOD_S = 0.02  # MAB_LongCmd's cycle
 MIN_COMMANDS_PER_S = 10  # of 50: alive and commanding, however starved the guest
+MAX_GUEST_STALL_S = 3  # seconds of the 25 in which canplayer itself could not play
 
 
 def test_canplayer_drives_the_mab_like_the_reference_replay(matrix: Matrix, tmp_path: Path) -> None:
@@ -81,16 +82,28 @@ def test_canplayer_drives_the_mab_like_the_reference_replay(matrix: Matrix, tmp_
     lifetime = [m.timestamp for m in seen if m.arbitration_id in own]
     slots = (lifetime[-1] - lifetime[0]) / COMMAND_PERIOD_S
     all_commands = len(got[0])
-    per_second = np.histogram(times, bins=np.arange(0.0, expected[0][-1] + 1.0, 1.0))[0]
+    bins = np.arange(0.0, expected[0][-1] + 1.0, 1.0)
+    per_second = np.histogram(times, bins=bins)[0]
+    # canplayer's frames as candump saw them, in the same seconds: where they are missing
+    # too, the whole guest stood still (its kernel is one host process, which the host may
+    # not run for a while), not the MAB.
+    input_ids = {m.arbitration_id for m in inputs}
+    played_at = np.asarray(
+        [m.timestamp - first_input for m in seen if m.arbitration_id in input_ids]
+    )
+    inputs_per_second = np.histogram(played_at, bins=bins)[0]
+    guest_ran = inputs_per_second >= np.median(inputs_per_second) / 2
     print(f"{len(times)} commands in the played {expected[0][-1]:.1f} s against "
-          f"{len(expected[0])} in the reference, largest gap {np.diff(times).max() * 1e3:.0f} ms, "
-          f"fewest in a second {per_second.min()}; over its life the MAB sent {all_commands} "
+          f"{len(expected[0])} in the reference, largest gap {np.diff(times).max() * 1e3:.0f} ms; "
+          f"commands per second {per_second.tolist()}, played frames per second "
+          f"{inputs_per_second.tolist()}; over its life the MAB sent {all_commands} "
           f"and skipped {skipped} of {slots:.0f} command slots; deadline misses "
-          f"{stats['deadline_misses']}")  # fmt: skip
+          f"{stats['deadline_misses']}; MPC task {stats['app'].get('mpc_task')}")  # fmt: skip
     # The rate itself is judged on the host (tests/test_multiprocess_rates.py): in the guest
     # the MAB shares one CPU, whose speed the host's load sets (in CI: 698 of 1250). Here it
-    # must answer the played inputs throughout, every second of them.
-    assert per_second.min() >= MIN_COMMANDS_PER_S, "the MAB stopped answering"
+    # must answer the played inputs throughout, every second in which they were played.
+    assert guest_ran.sum() >= len(bins) - 1 - MAX_GUEST_STALL_S, "the guest hardly ran"
+    assert per_second[guest_ran].min() >= MIN_COMMANDS_PER_S, "the MAB stopped answering"
     error = np.abs(np.interp(expected[0], got[0], got[1]) - expected[1])
     window = expected[0] > 1.0  # the cold start's first second
     median, p90 = np.percentile(error[window], [50, 90])

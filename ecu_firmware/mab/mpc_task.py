@@ -20,10 +20,10 @@ Here the 20 ms task is the node's loop and the 100 ms task is one worker thread:
   budget of each solve is judged where it always was, in
   :func:`~ecu_firmware.mab.longitudinal.take_up`; a solve that has not finished after
   ``plan_hold`` is a hung solver, and the MAB falls back (see ``MabApp``).
-- **Priority.** Where the node runs ``SCHED_FIFO`` (:mod:`canloop.realtime`) the worker takes
-  one step below it at its first solve; and the interpreter hands its lock over every millisecond instead
-  of every 5, so the 20 ms task's Python waits little for the solver's. The native solve
-  itself (ctypes) runs without the interpreter lock.
+- **Priority.** Where the node runs ``SCHED_FIFO`` (:mod:`canloop.realtime`) the worker
+  takes one step below it at its first solve; and the interpreter hands its lock over every
+  millisecond instead of every 5, so the 20 ms task's Python waits little for the
+  solver's. The native solve itself (ctypes) runs without the interpreter lock.
 
 In virtual time computing takes no bus time: there is no thread, the solve runs inside the
 release and its result is taken up in the same step, so the trace is byte for byte what
