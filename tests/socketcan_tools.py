@@ -16,6 +16,8 @@ from pathlib import Path
 from types import TracebackType
 
 from bench.harness.supervisor import end_process
+from bench.kernel_can.gateway import gateway_rules
+from canloop.com.matrix import Matrix
 
 CAN_PROC = Path("/proc/net/can")
 RECEIVE_QUEUE = 8 * 1024 * 1024  # bytes, for candump -r
@@ -85,6 +87,24 @@ def need(tool: str) -> str:
     if found is None:
         raise RuntimeError(f"no {tool}: install Debian's can-utils")
     return found
+
+
+class KernelGateway:
+    """The kernel's CAN gateway between ``bench`` and ``ecu`` for ``node``, with the rules
+    from the DBC (bench/kernel_can/gateway.py) and no others, for a with block."""
+
+    def __init__(self, matrix: Matrix, node: str, *, bench: str, ecu: str) -> None:
+        self.rules = gateway_rules(matrix, node, bench=bench, ecu=ecu)
+
+    def __enter__(self) -> KernelGateway:
+        cangw = need("cangw")
+        subprocess.run([cangw, "-F"], check=True, timeout=30)  # no rules but ours
+        for rule in self.rules:
+            subprocess.run([cangw, *rule], check=True, timeout=30)
+        return self
+
+    def __exit__(self, *exception: object) -> None:
+        subprocess.run([need("cangw"), "-F"], check=True, timeout=30)
 
 
 class Candump:

@@ -3,13 +3,17 @@ the kernel's CAN gateway with rules from the DBC (bench/kernel_can/gateway.py).
 
 The rules are checked as data on any machine; the gateway itself runs on a real kernel CAN
 stack (natively or in the guest, tests/kernel_can_rig.py): the tester on vcan0 plays what
-the MAB receives, the MAB answers from vcan1, only DBC traffic crosses, and the gateway's
-added latency is measured from candump on both sides.
+the MAB receives, the MAB answers from vcan1, only DBC traffic crosses (the diagnostic
+channel too: the tester reads the MAB through it), and the gateway's added latency is
+measured from candump on both sides.
 """
 
 from __future__ import annotations
 
+import json
 import subprocess
+import sys
+import time
 from collections import defaultdict
 from collections.abc import Iterator
 from pathlib import Path
@@ -24,7 +28,8 @@ from canloop.busspec import open_bus
 from canloop.com.matrix import Matrix
 from canloop.com.node import NodeState, ScenarioState
 from canloop.com.tester import BusTester
-from tests.socketcan_tools import STARTUP_S, Candump, EcuProcess, need
+from canloop.diag.description import load
+from tests.socketcan_tools import STARTUP_S, Candump, EcuProcess, KernelGateway
 
 BENCH, ECU = "vcan0", "vcan1"
 CRUISE = {"VehicleSpeed": 20.0, "LongAccel": 0.0, "WheelForce": 400.0}
@@ -37,8 +42,12 @@ def test_rules_carry_exactly_what_the_dbc_says_crosses(matrix: Matrix) -> None:
     rules = gateway_rules(matrix, "MAB", bench=BENCH, ecu=ECU)
     inbound = {r[-1] for r in rules if r[2] == BENCH}
     outbound = {r[-1] for r in rules if r[2] == ECU}
-    assert inbound == {f"{s.frame_id:03X}:7FF" for s in matrix.received_by("MAB")}
-    assert outbound == {f"{s.frame_id:03X}:7FF" for s in matrix.sent_by("MAB")}
+    request, response = matrix.diagnostic_of("MAB")
+    functional = next(d for d in matrix.diagnostic if d.ecu is None)
+    received = {s.frame_id for s in matrix.received_by("MAB")}
+    assert inbound == {f"{i:03X}:7FF" for i in received | {request.frame_id, functional.frame_id}}
+    sent = {s.frame_id for s in matrix.sent_by("MAB")} | {response.frame_id}
+    assert outbound == {f"{i:03X}:7FF" for i in sent}
     assert all(r[:1] == ["-A"] and r[4] in (BENCH, ECU) for r in rules)
     with pytest.raises(KeyError, match="no node 'NOPE'"):
         gateway_rules(matrix, "NOPE", bench=BENCH, ecu=ECU)
@@ -46,15 +55,8 @@ def test_rules_carry_exactly_what_the_dbc_says_crosses(matrix: Matrix) -> None:
 
 @pytest.fixture
 def gateway(matrix: Matrix) -> Iterator[list[list[str]]]:
-    cangw = need("cangw")
-    subprocess.run([cangw, "-F"], check=True, timeout=30)  # no rules but ours
-    rules = gateway_rules(matrix, "MAB", bench=BENCH, ecu=ECU)
-    for rule in rules:
-        subprocess.run([cangw, *rule], check=True, timeout=30)
-    try:
-        yield rules
-    finally:
-        subprocess.run([cangw, "-F"], check=True, timeout=30)
+    with KernelGateway(matrix, "MAB", bench=BENCH, ecu=ECU) as gw:
+        yield gw.rules
 
 
 @pytest.mark.socketcan
@@ -82,14 +84,19 @@ def test_the_mab_on_its_own_wire_answers_through_the_gateway(
                 # Something the MAB does not receive stays on the bench's side.
                 bus.send(can.Message(arbitration_id=0x7AB, data=b"\x01", is_extended_id=False))
                 tester.expect("MAB_LongCmd", within=1.0)
+                # The latency is judged before the tester's process starts: in the guest it
+                # takes the one CPU from the kernel's forwarding for a while.
+                reading_from = time.time()  # candump -L stamps are wall-clock time
+                _read_through_the_gateway()
         finally:
             tester.stop()
     on_bench, on_ecu = read_trace(bench_dump), read_trace(ecu_dump)
     assert 0x7AB not in {m.arbitration_id for m in on_ecu}
     crossing = {int(r[-1].split(":")[0], 16) for r in gateway}
     assert {m.arbitration_id for m in on_ecu} <= crossing
+    sent = {s.frame_id for s in matrix.sent_by("MAB")}
     latencies = _latencies_ms(
-        [m for m in on_ecu if m.arbitration_id in {s.frame_id for s in matrix.sent_by("MAB")}],
+        [m for m in on_ecu if m.arbitration_id in sent and m.timestamp < reading_from],
         on_bench,
     )
     assert len(latencies) > 100
@@ -97,6 +104,22 @@ def test_the_mab_on_its_own_wire_answers_through_the_gateway(
     print(f"gateway vcan1 -> vcan0: {len(latencies)} frames, latency median {p50:.3f} ms, "
           f"p99 {p99:.3f} ms, max {latencies.max():.3f} ms")  # fmt: skip
     assert p99 < LATENCY_P99_MS
+
+
+def _read_through_the_gateway() -> None:
+    """The tester on the bench's side reads the MAB through the gateway's diagnostic routes
+    (ISO-TP both ways: udsoncan's client, canloop diag), as after every run: its VIN, and
+    the speed it received through the gateway's inbound routes."""
+    answer = subprocess.run(
+        [sys.executable, "-m", "bench.cli", "diag", "--bus", f"socketcan:{BENCH}", "--ecu", "MAB",
+         "--timeout", "5", "--json", "read-did", "vin", "vehicle_speed"],
+        capture_output=True, text=True, timeout=STARTUP_S,
+    )  # fmt: skip
+    assert answer.returncode == 0, answer.stderr
+    values = {d["name"]: d["value"] for d in json.loads(answer.stdout)["dids"]}
+    print("read through the gateway:", values)
+    vin = load("MAB").dids[0xF190].value
+    assert values == {"vin": vin, "vehicle_speed": CRUISE["VehicleSpeed"]}
 
 
 def _latencies_ms(sent: list[can.Message], seen: list[can.Message]) -> np.ndarray:
