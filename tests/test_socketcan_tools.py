@@ -21,6 +21,8 @@ import can
 import numpy as np
 import pytest
 
+from bench.perf.bus_bench import measure_throughput
+from bench.perf.kernel_can_suite import SocketcanFactory
 from bench.trace.reading import read_trace
 from canloop.busspec import open_bus
 from canloop.com.matrix import Matrix
@@ -33,6 +35,7 @@ pytestmark = pytest.mark.socketcan
 
 VCAN = "vcan0"
 BUS = f"socketcan:{VCAN}"
+FLOOD_FRAMES = 1000  # ~3 s in the guest (~360 frames/s to each receiver there)
 
 
 def canloop(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
@@ -265,3 +268,14 @@ def _cansend_form(msg: can.Message) -> str:
         flags = (1 if msg.bitrate_switch else 0) | (2 if msg.error_state_indicator else 0)
         return f"{ident}##{flags:X}{bytes(msg.data).hex().upper()}"
     return f"{ident}#{bytes(msg.data).hex().upper()}"
+
+
+def test_a_flood_reaches_four_receiver_processes_whole_and_in_order() -> None:
+    """``make bench``'s kernel-CAN figures (bench/perf/kernel_can_suite.py) count on it: one
+    sender floods vcan0 as fast as the kernel takes frames, and each of four receiver
+    processes gets every frame, in order (the measurement checks each sequence number)."""
+    figures = measure_throughput(SocketcanFactory(VCAN), FLOOD_FRAMES, 4)
+    print(f"vcan flood: {figures['min_fps']:.0f} frames/s to each of 4 receivers, "
+          f"sent at {figures['send_fps']:.0f}/s")  # fmt: skip
+    assert [r["received"] for r in figures["per_receiver"]] == [FLOOD_FRAMES] * 4
+    assert figures["total_lost"] == 0
