@@ -25,6 +25,7 @@ from bench.perf.diag_figures import (
     periods_in,
     sent_by,
     transfers,
+    values_in,
 )
 from canloop.com.matrix import Matrix
 from canloop.diag.port import ISOTP_PARAMS
@@ -192,6 +193,19 @@ def test_period_stats_of_a_dbc_message_in_a_window(matrix: Matrix) -> None:
     assert set(found) == {"MAB_Heartbeat"}
     assert found["MAB_Heartbeat"].count == 19  # 20 frames in [1, 3), 19 periods
     assert found["MAB_Heartbeat"].median_ms == pytest.approx(spec.cycle_time * 1e3)
+
+
+def test_values_in_takes_a_signal_only_inside_its_windows(matrix: Matrix) -> None:
+    status = matrix.get("MAB_MpcStatus").message
+    frames = [
+        can.Message(timestamp=0.1 * k, arbitration_id=status.frame_id, is_extended_id=False,
+                    data=status.encode({"SolveTime": k, "SolverStatus": 0, "Iterations": 1,
+                                        "FallbackActive": 0}))
+        for k in range(30)
+    ]  # fmt: skip
+    got = values_in(frames, matrix, "MAB_MpcStatus", "SolveTime", [(0.45, 0.85), (2.0, 2.25)])
+    assert got.tolist() == pytest.approx([5, 6, 7, 8, 20, 21, 22])
+    assert values_in(frames, matrix, "EPC_Lead", "Distance", [(0.0, 9.0)]).size == 0
 
 
 def test_sent_by_keeps_the_messages_of_the_named_senders(matrix: Matrix) -> None:

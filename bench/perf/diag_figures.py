@@ -181,6 +181,22 @@ def period_stats(
     return out
 
 
+def values_in(
+    frames: Iterable[can.Message], matrix: Matrix, message: str, signal: str,
+    windows: Sequence[Window],
+) -> np.ndarray:  # fmt: skip
+    """The physical values of ``message.signal`` whose frames lie in one of ``windows``
+    (``[start, end)``, bus time), in time order; empty if the trace has no such frame."""
+    decoded = decode(from_messages(frames), matrix).messages.get(message)
+    if decoded is None:
+        return np.empty(0)
+    t, values = decoded.t, np.asarray(decoded.signals[signal], dtype=np.float64)
+    inside = np.zeros(t.shape, dtype=bool)
+    for start, end in windows:
+        inside |= (t >= start) & (t < end)
+    return values[inside]
+
+
 def bursts(found: Sequence[Exchange], gap: float) -> list[Window]:
     """The tester's bursts: runs of exchanges (by request time) with less than ``gap`` s
     between one reply and the next request; each from its first request to its last reply."""

@@ -51,6 +51,7 @@ from bench.perf.diag_figures import (
     period_stats,
     sent_by,
     transfers,
+    values_in,
 )
 from bench.perf.report import Row
 from bench.scenarios import SCENARIOS
@@ -60,7 +61,7 @@ from canloop.com.node import ScenarioState
 from canloop.diag import description as diag_description
 from canloop.diag.client import uds_client
 from canloop.diag.description import ISOTP_MAX_MESSAGE
-from canloop.stats import median
+from canloop.stats import median, percentile
 
 ECUS = ("MAB", "EPC", "PLANT")
 SHARES = (0.7, 0.15, 0.15)  # of the requests, per ECU
@@ -250,6 +251,11 @@ def run(quick: bool = False) -> tuple[list[Row], dict[str, Any]]:
         period_stats(frames_with, matrix, off), period_stats(frames_with, matrix, on)
     )
 
+    # The MAB's solve time (MAB_MpcStatus.SolveTime), bursts against pauses: the step that
+    # takes the 100 ms task's result up sends MAB_LongCmd, so its period follows the solve.
+    solve_on = values_in(frames_with, matrix, "MAB_MpcStatus", "SolveTime", on)
+    solve_off = values_in(frames_with, matrix, "MAB_MpcStatus", "SolveTime", off)
+
     mab = descriptions["MAB"]
     writes = transfers(frames_with, mab.request_id, ISOTP_MAX_MESSAGE)
     reads = transfers(frames_with, mab.response_id, ISOTP_MAX_MESSAGE)
@@ -298,6 +304,12 @@ def run(quick: bool = False) -> tuple[list[Row], dict[str, Any]]:
                 None, "-", False, "-", None),
         ]  # fmt: skip
         rows += _ecu_row(same_run, matrix)
+    if solve_on.size and solve_off.size:
+        rows.append(
+            Row("diag", "  MPC solve p99 in bursts vs pauses", "ms",
+                percentile(solve_on, 99), percentile(solve_off, 99), "its own pauses", False,
+                "-", None)
+        )  # fmt: skip
     rows += [
         Row("diag", "4095-byte read (ECU -> tester) median", "ms", median(read_s) * 1e3, None,
             "-", False, "-", None),
@@ -322,6 +334,10 @@ def run(quick: bool = False) -> tuple[list[Row], dict[str, Any]]:
         "bursts_s": [(a - offset, b - offset) for a, b in on],
         "pauses_s": [(a - offset, b - offset) for a, b in off],
         "bursts_vs_pauses_ms": _differences(same_run),
+        "solve_ms_bursts_vs_pauses": {
+            "bursts": asdict(Summary.of(solve_on / 1e3)) if solve_on.size else None,
+            "pauses": asdict(Summary.of(solve_off / 1e3)) if solve_off.size else None,
+        },
         "rate_differences_ms": _differences(diffs),
         "messages_in_one_run_only": missing(rates_without, rates_with),
         "transfer_write_ms": [s * 1e3 for s in write_s],
