@@ -8,6 +8,7 @@ import sys
 from collections.abc import Sequence
 
 from bench.cli import (
+    campaign,
     catalogue,
     compare,
     convert,
@@ -32,6 +33,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for module in (
         run,
         catalogue,
+        campaign,
         compare,
         restbus,
         stats,

@@ -1,0 +1,186 @@
+"""Run a campaign's runs, each ``canloop run`` as its own process, into a campaign folder.
+
+    <out>/runs/<key>/          one run's folder (trace, summary.json, logs, report.png)
+    <out>/runs/<key>/row.json  its results row: written last, atomically, so it marks the run
+                               finished; a rerun skips every key that has one
+    <out>/results.csv, results.parquet, campaign.md   rebuilt from the rows after each pass
+
+Each run is a ``canloop run`` subprocess with its own embedded bus, so a run that crashes or
+hangs (killed after ``timeout``) loses only itself, and the runs are the same processes the
+user runs by hand. Workers are threads that wait on those subprocesses. A passing run keeps
+its summary and report; its trace and logs go unless ``keep="all"`` (a failing run keeps
+everything). Ctrl-C stops the runs in flight (they get the signal too, in the same process
+group), writes the tables from the rows that exist, and leaves no half-written row.
+
+Written by hand rather than on a distributed engine: this is the local executor the issue
+measures Ray against, and what ``--workers`` on one machine needs is a thread pool.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Callable, Iterable
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from bench.campaign.spec import Campaign, RunSpec
+from bench.campaign.tables import write_tables
+
+KEEP = ("failing", "all")
+RUN_TIMEOUT_S = 1800.0
+BULKY = ("trace.log", "trace.asc", "trace.blf", "trace.mcap", "logs")
+
+
+@dataclass(frozen=True)
+class Progress:
+    done: int
+    total: int
+    row: dict[str, Any]
+    eta_s: float | None
+
+
+def finished_keys(out: Path) -> set[str]:
+    """Keys whose run has its row (a run without one did not finish and runs again)."""
+    return {p.parent.name for p in (out / "runs").glob("*/row.json")}
+
+
+def run_campaign(
+    campaign: Campaign,
+    out: Path,
+    *,
+    workers: int = 2,
+    keep: str = "failing",
+    timeout: float = RUN_TIMEOUT_S,
+    on_progress: Callable[[Progress], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run every run of ``campaign`` not yet finished in ``out``; every row, in matrix order."""
+    if keep not in KEEP:
+        raise ValueError(f"keep must be one of {KEEP}, not {keep!r}")
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    (out / "campaign.json").write_text(json.dumps(_manifest(campaign), indent=1))
+    done = finished_keys(out)
+    todo = [r for r in campaign.runs if r.key not in done]
+    started = time.monotonic()
+    try:
+        with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+            pending: set[Future[dict[str, Any]]] = {
+                pool.submit(run_one, run, out, keep=keep, timeout=timeout) for run in todo
+            }
+            finished = 0
+            try:
+                while pending:
+                    complete, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for future in complete:
+                        finished += 1
+                        if on_progress is not None:
+                            rate = (time.monotonic() - started) / finished
+                            eta = rate * (len(todo) - finished)
+                            on_progress(Progress(finished, len(todo), future.result(), eta))
+            except KeyboardInterrupt:
+                for future in pending:
+                    future.cancel()
+                raise
+    finally:
+        rows = read_rows(out, campaign.runs)
+        write_tables(rows, out, campaign)
+    return rows
+
+
+def run_one(run: RunSpec, out: Path, *, keep: str, timeout: float) -> dict[str, Any]:
+    """One run into ``out/runs/<key>``; its row (also written there, last)."""
+    folder = out / "runs" / run.key
+    if folder.exists():
+        shutil.rmtree(folder)  # an unfinished earlier try: it starts again from nothing
+    run_dir = folder / "run"
+    folder.mkdir(parents=True)
+    bus = f"canloop:cmp{uuid.uuid4().hex[:10]}"
+    argv = [sys.executable, "-m", "bench.cli", "run", *run.cli_arguments(), "--out",
+            str(run_dir), "--bus", bus]  # fmt: skip
+    started = time.monotonic()
+    with (folder / "output.txt").open("wb") as output:
+        try:
+            proc = subprocess.run(
+                argv, check=False, stdout=output, stderr=subprocess.STDOUT, timeout=timeout
+            )
+            returncode: int | None = proc.returncode
+            error = None if returncode in (0, 1) else f"canloop run exited with {returncode}"
+        except subprocess.TimeoutExpired:
+            returncode, error = None, f"killed after {timeout:.0f} s"
+    row = make_row(run, run_dir / "summary.json", time.monotonic() - started, returncode, error)
+    if row["passed"] and keep == "failing":
+        prune(run_dir)
+    _write_atomically(folder / "row.json", json.dumps(row, indent=1))
+    return row
+
+
+def prune(run_dir: Path) -> None:
+    """What a passing run need not keep: its trace and its nodes' logs (the summary, with
+    every metric and criterion, and the report stay)."""
+    for name in BULKY:
+        target = run_dir / name
+        if target.is_dir():
+            shutil.rmtree(target)
+        elif target.exists():
+            target.unlink()
+
+
+def make_row(
+    run: RunSpec, summary_path: Path, wall_s: float, returncode: int | None, error: str | None
+) -> dict[str, Any]:
+    """The results row of one run: key, coordinates, pass/fail, each criterion, metrics."""
+    row: dict[str, Any] = {"key": run.key, "scenario": run.scenario, **run.labels()}
+    summary: dict[str, Any] = {}
+    if summary_path.is_file():
+        summary = json.loads(summary_path.read_text())
+    criteria = summary.get("criteria", {})
+    if not criteria and error is None:
+        error = summary.get("aborted") or "the run was not judged (see output.txt)"
+    row["passed"] = bool(criteria) and error is None and all(c["passed"] for c in criteria.values())
+    row["failed_criteria"] = ";".join(n for n, c in criteria.items() if not c["passed"])
+    for name, verdict in criteria.items():
+        row[f"criterion:{name}"] = bool(verdict["passed"])
+        row[f"measured:{name}"] = _number(verdict.get("measured"))
+    for name, value in summary.get("metrics", {}).items():
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            row[f"metric:{name}"] = float(value)
+    row["wall_s"] = round(wall_s, 3)
+    row["returncode"] = returncode
+    row["error"] = error or ""
+    row["folder"] = f"runs/{run.key}/run"
+    return row
+
+
+def read_rows(out: Path, runs: Iterable[RunSpec]) -> list[dict[str, Any]]:
+    """The rows of the finished runs, in the campaign's order."""
+    rows = []
+    for run in runs:
+        path = out / "runs" / run.key / "row.json"
+        if path.is_file():
+            rows.append(json.loads(path.read_text()))
+    return rows
+
+
+def _manifest(campaign: Campaign) -> dict[str, Any]:
+    return {
+        "file": str(campaign.path),
+        "scenario": campaign.scenario,
+        "clock": campaign.clock,
+        "runs": [{"key": r.key, **r.labels()} for r in campaign.runs],
+    }
+
+
+def _number(value: Any) -> float | None:
+    return float(value) if isinstance(value, int | float) and not isinstance(value, bool) else None
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    partial = path.with_suffix(".partial")
+    partial.write_text(text)
+    partial.replace(path)

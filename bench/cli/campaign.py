@@ -1,0 +1,67 @@
+"""``canloop campaign FILE.toml``: every run of a campaign's matrix (bench/campaign), with
+its results in a campaign folder; a rerun into the same folder runs only what is missing.
+
+    canloop campaign sweep.toml --out campaigns/sweep --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from bench.campaign.runner import KEEP, Progress, run_campaign
+from bench.campaign.spec import CampaignError, load
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    parser = sub.add_parser("campaign", help="run a campaign file's matrix of runs")
+    parser.add_argument("file", type=Path, help="the campaign (TOML, see bench/campaign/spec.py)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="campaign folder (default campaigns/<file name>); an existing one "
+                             "is resumed")  # fmt: skip
+    parser.add_argument("--workers", type=int, default=2, help="runs at once (default 2)")
+    parser.add_argument(
+        "--keep",
+        choices=KEEP,
+        default="failing",
+        help="whose traces and logs to keep (default: the failing runs')",
+    )
+    parser.add_argument("--list", action="store_true", help="list the runs and stop")
+    parser.set_defaults(func=campaign)
+
+
+def campaign(args: argparse.Namespace) -> int:
+    try:
+        found = load(args.file)
+    except CampaignError as exc:
+        print(f"canloop campaign: {exc}", file=sys.stderr)
+        return 2
+    if args.workers < 1:
+        print("canloop campaign: --workers must be at least 1", file=sys.stderr)
+        return 2
+    if args.list:
+        for run in found.runs:
+            print(run.key, " ".join(run.cli_arguments()))
+        return 0
+    out = args.out or Path("campaigns") / args.file.stem
+    print(f"canloop campaign {args.file}: {len(found.runs)} runs of {found.scenario} "
+          f"({found.clock} time) into {out}", flush=True)  # fmt: skip
+    try:
+        rows = run_campaign(found, out, workers=args.workers, keep=args.keep, on_progress=_show)
+    except KeyboardInterrupt:
+        print(f"\ncanloop campaign: stopped; {out} holds the finished runs (rerun to go on)",
+              file=sys.stderr)  # fmt: skip
+        return 130
+    passed = sum(1 for r in rows if r["passed"])
+    print(f"{passed} of {len(rows)} runs passed; {out / 'campaign.md'}, {out / 'results.csv'}, "
+          f"{out / 'results.parquet'}")  # fmt: skip
+    return 0 if passed == len(rows) == len(found.runs) else 1
+
+
+def _show(progress: Progress) -> None:
+    row = progress.row
+    verdict = "pass" if row["passed"] else f"FAIL {row['error'] or row['failed_criteria']}"
+    eta = f", about {progress.eta_s / 60:.1f} min left" if progress.eta_s is not None else ""
+    print(f"  [{progress.done}/{progress.total}] {row['key']} {verdict} "
+          f"({row['wall_s']:.1f} s{eta})", flush=True)  # fmt: skip

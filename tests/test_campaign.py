@@ -1,0 +1,215 @@
+"""Campaigns (bench/campaign): the matrix expansion and its keys, bad files, the results
+tables, and a real campaign of ``canloop run`` processes that is killed and resumed."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pyarrow.parquet as pq
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bench.campaign.runner import make_row, prune, read_rows
+from bench.campaign.spec import Campaign, CampaignError, RunSpec, expand, load
+from bench.campaign.tables import summary_markdown, write_tables
+from bench.cli.main import main
+
+FAULTS = Path(__file__).parent / "files" / "faults" / "catchup_inputs.toml"
+CASE = "catalogue:fsra_lead_brake"  # parameters decel and speed
+ROOT = Path(__file__).resolve().parent.parent
+
+numbers = st.lists(
+    st.integers(min_value=1, max_value=40).map(lambda x: x / 4), min_size=1, max_size=4,
+    unique=True,
+)  # fmt: skip
+
+
+@settings(max_examples=40, deadline=None)
+@given(decel=numbers, speed=numbers, seeds=st.lists(st.integers(1, 99), min_size=1,
+                                                     max_size=3, unique=True))  # fmt: skip
+def test_the_matrix_is_the_product_of_its_axes_with_stable_order_free_keys(
+    decel: list[float], speed: list[float], seeds: list[int]
+) -> None:
+    raw: dict[str, Any] = {"scenario": CASE, "seeds": seeds,
+                           "params": {"decel": decel, "speed": speed}}  # fmt: skip
+    campaign = expand(raw, Path("sweep.toml"))
+    assert len(campaign.runs) == len(decel) * len(speed) * len(seeds)
+    assert len({r.key for r in campaign.runs}) == len(campaign.runs)
+    shuffled = {**raw, "seeds": seeds[::-1], "params": {"speed": speed[::-1], "decel": decel}}
+    assert {r.key for r in expand(shuffled, Path("elsewhere.toml")).runs} == {
+        r.key for r in campaign.runs
+    }
+    for run in campaign.runs:
+        args = run.cli_arguments()
+        assert args[:3] == [CASE, "--clock", "virtual"]
+        assert args.count("--param") == 2 and args.count("--seed") == 1
+
+
+def test_a_range_a_scalar_and_a_repeated_value() -> None:
+    campaign = expand(
+        {"scenario": CASE, "params": {"decel": {"from": 1.0, "to": 3.0, "step": 0.5},
+                                      "speed": 20}},
+        Path("c.toml"),
+    )  # fmt: skip
+    assert [r.labels()["param_decel"] for r in campaign.runs] == ["1", "1.5", "2", "2.5", "3"]
+    assert {r.labels()["param_speed"] for r in campaign.runs} == {"20"}
+    same = expand({"scenario": "catchup", "seeds": [1, 1.0, "1"]}, Path("c.toml"))
+    assert len(same.runs) == 1  # one run, however it is spelled
+
+
+def test_the_key_follows_the_fault_plan_s_content_not_its_name(tmp_path: Path) -> None:
+    copy = tmp_path / "renamed.toml"
+    copy.write_bytes(FAULTS.read_bytes())
+    (tmp_path / "c.toml").touch()
+    here = expand({"scenario": "catchup", "faults": [str(FAULTS)]}, tmp_path / "c.toml")
+    there = expand({"scenario": "catchup", "faults": ["renamed.toml"]}, tmp_path / "c.toml")
+    none = expand({"scenario": "catchup"}, tmp_path / "c.toml")
+    assert here.runs[0].key == there.runs[0].key != none.runs[0].key
+    assert here.runs[0].cli_arguments()[-2:] == ["--faults", str(FAULTS)]
+
+
+@pytest.mark.parametrize(
+    ("body", "message"),
+    [
+        ('scenario = "nope"', "scenario: 'nope' is not a scenario"),
+        ('scenario = "catchup"\nseedz = [1]', "seedz: unknown key"),
+        ('scenario = "catchup"\n[params]\ndecel = [1]', "params: scenario 'catchup' has no op"),
+        (f'scenario = "{CASE}"\n[params]\nnope = [1]', "no parameter nope (parameters: decel"),
+        ('scenario = "catchup"\nseeds = {from = 3, to = 1, step = 1}', "seeds: bad range 3..1"),
+        ('scenario = "catchup"\nseeds = {from = 1, to = 1e9, step = 1}', "seeds: the range has"),
+        ('scenario = "catchup"\nseeds = []', "seeds: an empty list runs nothing"),
+        ('scenario = "catchup"\nseeds = [true]', "seeds: True: want a string or a number"),
+        ('scenario = "catchup"\nfaults = ["missing.toml"]', "faults: missing.toml: no such file"),
+        ('scenario = "catchup"\nclock = "fast"', "clock: 'fast': want one of virtual, real"),
+        ('scenario = "catchup"\nduration = -1', "duration: -1: want seconds > 0"),
+        ('scenario = "catchup"\nseeds = [1]\n[options]\nseed = [2]', "seeds: given twice"),
+        ('scenario = "catchup"\n[options]\nseed = ["x"]', "options: "),
+        ("scenario = ", "not TOML"),
+    ],
+)  # fmt: skip
+def test_a_bad_file_is_one_line_naming_file_and_key_and_writes_nothing(
+    body: str, message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(body + "\n")
+    with pytest.raises(CampaignError) as error:
+        load(path)
+    text = str(error.value)
+    assert text.startswith(f"{path}: ") and message in text and "\n" not in text
+    out = tmp_path / "out"
+    assert main(["campaign", str(path), "--out", str(out)]) == 2
+    assert not out.exists()
+    assert capsys.readouterr().err == f"canloop campaign: {text}\n"
+
+
+def test_a_bad_fault_plan_is_refused_before_anything_runs(tmp_path: Path) -> None:
+    (tmp_path / "plan.toml").write_text('[[faults]]\nkind = "stop"\nmessage = "NOPE"\n')
+    with pytest.raises(CampaignError, match=r"c\.toml: faults: .*NOPE"):
+        expand({"scenario": "catchup", "faults": ["plan.toml"]}, tmp_path / "c.toml")
+
+
+def _summary(criteria: dict[str, bool], **extra: Any) -> dict[str, Any]:
+    return {
+        "criteria": {n: {"passed": v, "measured": 1.5, "limit": "x"} for n, v in criteria.items()},
+        "metrics": {"gap": 3.0, "label": "text", "flag": True},
+        **extra,
+    }  # fmt: skip
+
+
+def test_rows_tables_and_the_report_of_finished_runs(tmp_path: Path) -> None:
+    campaign = expand({"scenario": CASE, "params": {"decel": [1, 2, 3]}}, tmp_path / "c.toml")
+    good, bad, broken = campaign.runs
+    rows = []
+    for run, summary, error in (
+        (good, _summary({"a": True, "b": True}), None),
+        (bad, _summary({"a": True, "b": False}), None),
+        (broken, {"aborted": "the PLANT died"}, None),
+    ):
+        path = tmp_path / f"{run.key}.json"
+        path.write_text(json.dumps(summary))
+        rows.append(make_row(run, path, 2.0, 1, error))
+    assert [r["passed"] for r in rows] == [True, False, False]
+    assert rows[1]["failed_criteria"] == "b" and rows[1]["measured:b"] == 1.5
+    assert rows[0]["metric:gap"] == 3.0 and "metric:label" not in rows[0]
+    assert "metric:flag" not in rows[0]
+    assert rows[2]["error"] == "the PLANT died"
+    write_tables(rows, tmp_path, campaign)
+    table = pq.read_table(tmp_path / "results.parquet").to_pylist()
+    assert [r["key"] for r in table] == [r.key for r in campaign.runs]
+    assert table[2]["criterion:a"] is None  # every row has every column
+    assert (tmp_path / "results.csv").read_text().splitlines()[0].startswith("key,scenario,")
+    report = (tmp_path / "campaign.md").read_text()
+    assert "3 runs, 3 finished, 1 passed" in report
+    assert "| a | 2 | 2 | 100% |" in report and "| b | 1 | 2 | 50% |" in report
+    worst = report.split("## Worst runs")[1]
+    assert worst.index(broken.key) < worst.index(bad.key)  # not judged comes first
+    assert good.key not in worst
+    assert "1 not finished" in summary_markdown(rows[:2], campaign)
+
+
+def test_a_passing_run_keeps_its_summary_and_report_not_its_trace(tmp_path: Path) -> None:
+    for name in ("trace.log", "summary.json", "report.png"):
+        (tmp_path / name).write_text("x")
+    (tmp_path / "logs").mkdir()
+    (tmp_path / "logs" / "MAB.log").write_text("x")
+    prune(tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.png", "summary.json"]
+
+
+def _campaign_file(tmp_path: Path) -> Path:
+    path = tmp_path / "sweep.toml"
+    path.write_text(f'scenario = "{CASE}"\nduration = 4.0\n[params]\ndecel = [2.0, 3.0]\n')
+    return path
+
+
+@pytest.mark.slow
+def test_a_killed_campaign_resumes_with_only_its_unfinished_runs(tmp_path: Path) -> None:
+    """Two runs on one worker; the campaign is killed (SIGKILL, its whole process group) once
+    the first run's row exists. The rerun runs only the second, and the first's row is
+    untouched; both runs are failing ones (4 s of RUN: the lead never stops), so each keeps
+    its trace."""
+    path, out = _campaign_file(tmp_path), tmp_path / "out"
+    campaign: Campaign = load(path)
+    first, second = campaign.runs
+    argv = [sys.executable, "-m", "bench.cli", "campaign", str(path), "--out", str(out),
+            "--workers", "1"]  # fmt: skip
+    proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, start_new_session=True)
+    row = out / "runs" / first.key / "row.json"
+    deadline = time.monotonic() + 240
+    while not row.exists():
+        assert proc.poll() is None, "the campaign ended before its first run finished"
+        assert time.monotonic() < deadline, "no run finished in 240 s"
+        time.sleep(0.1)  # polling a file the campaign writes; its existence decides
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(30)
+    before = row.stat().st_mtime_ns
+    assert not (out / "runs" / second.key / "row.json").exists()
+
+    done = subprocess.run([*argv[:-2], "--workers", "2"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 1, done.stderr  # both fail their criteria: the exit code says so
+    assert f"[1/1] {second.key}" in done.stdout and first.key not in done.stdout
+    assert row.stat().st_mtime_ns == before
+    rows = read_rows(out, campaign.runs)
+    assert [r["key"] for r in rows] == [first.key, second.key]
+    assert all(not r["passed"] and not r["error"] for r in rows), rows
+    assert all((out / r["folder"] / "trace.log").is_file() for r in rows)
+    assert len(pq.read_table(out / "results.parquet")) == 2
+    again = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert "[1/" not in again.stdout  # nothing left to run
+
+
+def test_run_spec_arguments_for_a_plain_scenario() -> None:
+    run = RunSpec("k", "catchup", {"seed": "3"}, None, "real", 12.5)
+    assert run.cli_arguments() == [
+        "catchup", "--clock", "real", "--seed", "3", "--duration", "12.5"
+    ]  # fmt: skip
+    assert run.labels() == {"seed": "3", "faults": "none"}
