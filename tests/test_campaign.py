@@ -17,7 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench.campaign.runner import make_row, prune, read_rows
+from bench.campaign.runner import make_row, prune, read_rows, run_campaign
 from bench.campaign.spec import Campaign, CampaignError, RunSpec, expand, load
 from bench.campaign.tables import summary_markdown, write_tables
 from bench.cli.main import main
@@ -166,7 +166,7 @@ def test_a_passing_run_keeps_its_summary_and_report_not_its_trace(tmp_path: Path
 
 def _campaign_file(tmp_path: Path) -> Path:
     path = tmp_path / "sweep.toml"
-    path.write_text(f'scenario = "{CASE}"\nduration = 4.0\n[params]\ndecel = [2.0, 3.0]\n')
+    path.write_text(f'scenario = "{CASE}"\nduration = 4.0\n[params]\nspeed = [18.0, 20.0]\n')
     return path
 
 
@@ -174,13 +174,13 @@ def _campaign_file(tmp_path: Path) -> Path:
 def test_a_killed_campaign_resumes_with_only_its_unfinished_runs(tmp_path: Path) -> None:
     """Two runs on one worker; the campaign is killed (SIGKILL, its whole process group) once
     the first run's row exists. The rerun runs only the second, and the first's row is
-    untouched; both runs are failing ones (4 s of RUN: the lead never stops), so each keeps
+    untouched; both runs are failing ones (4 s of RUN: the lead does not stop), so each keeps
     its trace."""
     path, out = _campaign_file(tmp_path), tmp_path / "out"
     campaign: Campaign = load(path)
     first, second = campaign.runs
     argv = [sys.executable, "-m", "bench.cli", "campaign", str(path), "--out", str(out),
-            "--workers", "1"]  # fmt: skip
+            "--executor", "local", "--workers", "1"]  # fmt: skip
     proc = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, start_new_session=True)
     row = out / "runs" / first.key / "row.json"
     deadline = time.monotonic() + 240
@@ -205,6 +205,30 @@ def test_a_killed_campaign_resumes_with_only_its_unfinished_runs(tmp_path: Path)
     assert len(pq.read_table(out / "results.parquet")) == 2
     again = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert "[1/" not in again.stdout  # nothing left to run
+
+
+@pytest.mark.slow
+def test_ray_and_the_local_pool_give_the_same_rows_and_traces(tmp_path: Path) -> None:
+    """The same campaign on Ray (a local instance) and on the thread pool: the same rows but
+    for the wall time, with the same trace digests (virtual time), and the traces the same
+    frames but for the name of each run's own bus."""
+    campaign = load(_campaign_file(tmp_path))
+    on_ray = run_campaign(campaign, tmp_path / "ray", workers=2, executor="ray")
+    local = run_campaign(campaign, tmp_path / "local", workers=1, executor="local")
+
+    def comparable(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+
+    assert comparable(on_ray) == comparable(local) and len(local) == 2
+    assert all(len(r["trace_sha256"]) == 64 for r in local)
+    assert local[0]["trace_sha256"] != local[1]["trace_sha256"]  # two runs, two traces
+    for row in local:
+        traces = [
+            [line.split(" ", 2)[::2] for line in
+             (tmp_path / where / row["folder"] / "trace.log").read_text().splitlines()]
+            for where in ("ray", "local")
+        ]  # fmt: skip
+        assert traces[0] == traces[1]
 
 
 def test_run_spec_arguments_for_a_plain_scenario() -> None:

@@ -12,19 +12,24 @@ its summary and report; its trace and logs go unless ``keep="all"`` (a failing r
 everything). Ctrl-C stops the runs in flight (they get the signal too, in the same process
 group), writes the tables from the rows that exist, and leaves no half-written row.
 
-Written by hand rather than on a distributed engine: this is the local executor the issue
-measures Ray against, and what ``--workers`` on one machine needs is a thread pool.
+The runs go to Ray by default (each run a task; ``ray.init()`` starts a local instance of
+``workers`` CPUs, ``address`` joins an existing cluster, which is how a campaign grows past
+one machine), or to a pool of threads here (``executor="local"``), the baseline Ray is
+measured against. Either way a run is the same ``canloop run`` process, so both give the
+same rows and the same traces.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
+import struct
 import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Generator, Iterable
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,8 +37,10 @@ from typing import Any
 
 from bench.campaign.spec import Campaign, RunSpec
 from bench.campaign.tables import write_tables
+from bench.trace.reading import read_trace
 
 KEEP = ("failing", "all")
+EXECUTORS = ("ray", "local")
 RUN_TIMEOUT_S = 1800.0
 BULKY = ("trace.log", "trace.asc", "trace.blf", "trace.mcap", "logs")
 
@@ -58,39 +65,95 @@ def run_campaign(
     workers: int = 2,
     keep: str = "failing",
     timeout: float = RUN_TIMEOUT_S,
+    executor: str = "ray",
+    address: str | None = None,
     on_progress: Callable[[Progress], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Run every run of ``campaign`` not yet finished in ``out``; every row, in matrix order."""
+    """Run every run of ``campaign`` not yet finished in ``out``; every row, in matrix order.
+
+    ``executor``: "ray", each run a Ray task (a local Ray instance of ``workers`` CPUs, or
+    the cluster at ``address``), or "local", a pool of ``workers`` threads here."""
     if keep not in KEEP:
         raise ValueError(f"keep must be one of {KEEP}, not {keep!r}")
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor must be one of {EXECUTORS}, not {executor!r}")
     (out / "runs").mkdir(parents=True, exist_ok=True)
     (out / "campaign.json").write_text(json.dumps(_manifest(campaign), indent=1))
     done = finished_keys(out)
     todo = [r for r in campaign.runs if r.key not in done]
     started = time.monotonic()
+    if executor == "local":
+        results = _in_threads(todo, out, keep, timeout, workers)
+    else:
+        results = _on_ray(todo, out, keep, timeout, workers=workers, address=address)
     try:
-        with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
-            pending: set[Future[dict[str, Any]]] = {
-                pool.submit(run_one, run, out, keep=keep, timeout=timeout) for run in todo
-            }
-            finished = 0
-            try:
-                while pending:
-                    complete, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for future in complete:
-                        finished += 1
-                        if on_progress is not None:
-                            rate = (time.monotonic() - started) / finished
-                            eta = rate * (len(todo) - finished)
-                            on_progress(Progress(finished, len(todo), future.result(), eta))
-            except KeyboardInterrupt:
-                for future in pending:
-                    future.cancel()
-                raise
+        for finished, row in enumerate(results, start=1):
+            if on_progress is not None:
+                eta = (time.monotonic() - started) / finished * (len(todo) - finished)
+                on_progress(Progress(finished, len(todo), row, eta))
     finally:
+        results.close()  # stops what is still queued (Ctrl-C, an error)
         rows = read_rows(out, campaign.runs)
         write_tables(rows, out, campaign)
     return rows
+
+
+def _in_threads(
+    todo: list[RunSpec], out: Path, keep: str, timeout: float, workers: int
+) -> Generator[dict[str, Any]]:
+    """Rows as the runs finish, from a pool of threads each waiting on its run's process."""
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        pending: set[Future[dict[str, Any]]] = {
+            pool.submit(run_one, run, out, keep=keep, timeout=timeout) for run in todo
+        }
+        try:
+            while pending:
+                complete, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in complete:
+                    yield future.result()
+        finally:
+            for future in pending:
+                future.cancel()
+
+
+def _on_ray(
+    todo: list[RunSpec],
+    out: Path,
+    keep: str,
+    timeout: float,
+    *,
+    workers: int,
+    address: str | None,
+) -> Generator[dict[str, Any]]:
+    """Rows as the runs finish, each run a Ray task (one CPU each). A task whose worker dies
+    loses only its run: it leaves no row, is reported, and runs again on a rerun."""
+    import ray  # noqa: PLC0415  # 0.5 s to import, 4 s to start: only when asked for
+    from ray.exceptions import RayError  # noqa: PLC0415
+
+    pending: list[Any] = []
+    if address is None:
+        ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
+    else:
+        ray.init(address=address, log_to_driver=False)
+    try:
+        decorate: Any = ray.remote(num_cpus=1, max_retries=0)  # its stubs want no arguments
+        task = decorate(run_one)
+        runs = {task.remote(run, out, keep=keep, timeout=timeout): run for run in todo}
+        pending = list(runs)
+        while pending:
+            complete, pending = ray.wait(pending, num_returns=1)
+            for ref in complete:
+                try:
+                    yield ray.get(ref)
+                except RayError as exc:
+                    run = runs[ref]
+                    reason = str(exc).splitlines()[0]
+                    yield {"key": run.key, "passed": False, "error": f"lost: {reason}",
+                           "failed_criteria": "", "wall_s": 0.0}  # fmt: skip
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        ray.shutdown()
 
 
 def run_one(run: RunSpec, out: Path, *, keep: str, timeout: float) -> dict[str, Any]:
@@ -114,10 +177,23 @@ def run_one(run: RunSpec, out: Path, *, keep: str, timeout: float) -> dict[str, 
         except subprocess.TimeoutExpired:
             returncode, error = None, f"killed after {timeout:.0f} s"
     row = make_row(run, run_dir / "summary.json", time.monotonic() - started, returncode, error)
+    trace = run_dir / "trace.log"
+    row["trace_sha256"] = trace_digest(trace) if trace.is_file() else ""
     if row["passed"] and keep == "failing":
         prune(run_dir)
     _write_atomically(folder / "row.json", json.dumps(row, indent=1))
     return row
+
+
+def trace_digest(path: Path) -> str:
+    """sha256 of a trace's frames (time, identifier, flags, data), not of its file: the file
+    names the run's own bus, a fresh one for every run."""
+    digest = hashlib.sha256()
+    for msg in read_trace(path):
+        flags = (msg.is_extended_id, msg.is_fd, msg.is_remote_frame, msg.is_error_frame)
+        digest.update(struct.pack("<dI4?B", msg.timestamp, msg.arbitration_id, *flags, msg.dlc))
+        digest.update(bytes(msg.data))
+    return digest.hexdigest()
 
 
 def prune(run_dir: Path) -> None:

@@ -2,6 +2,7 @@
 its results in a campaign folder; a rerun into the same folder runs only what is missing.
 
     canloop campaign sweep.toml --out campaigns/sweep --workers 2
+    canloop campaign sweep.toml --address ray://head:10001      # on an existing Ray cluster
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from bench.campaign.runner import KEEP, Progress, run_campaign
+from bench.campaign.runner import EXECUTORS, KEEP, Progress, run_campaign
 from bench.campaign.spec import CampaignError, load
 
 
@@ -27,6 +28,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         default="failing",
         help="whose traces and logs to keep (default: the failing runs')",
     )
+    parser.add_argument("--executor", choices=EXECUTORS, default="ray",
+                        help="ray: each run a Ray task (default); local: a pool of threads "
+                             "here")  # fmt: skip
+    parser.add_argument("--address", default=None,
+                        help="join this Ray cluster (default: a local Ray instance of "
+                             "--workers CPUs)")  # fmt: skip
     parser.add_argument("--list", action="store_true", help="list the runs and stop")
     parser.set_defaults(func=campaign)
 
@@ -48,7 +55,15 @@ def campaign(args: argparse.Namespace) -> int:
     print(f"canloop campaign {args.file}: {len(found.runs)} runs of {found.scenario} "
           f"({found.clock} time) into {out}", flush=True)  # fmt: skip
     try:
-        rows = run_campaign(found, out, workers=args.workers, keep=args.keep, on_progress=_show)
+        rows = run_campaign(
+            found,
+            out,
+            workers=args.workers,
+            keep=args.keep,
+            executor=args.executor,
+            address=args.address,
+            on_progress=_show,
+        )
     except KeyboardInterrupt:
         print(f"\ncanloop campaign: stopped; {out} holds the finished runs (rerun to go on)",
               file=sys.stderr)  # fmt: skip
