@@ -152,3 +152,14 @@ def test_bad_reference_folder_is_one_line_and_exit_2(
     shutil.copy(REFERENCE_DIR / "input.blf", tmp_path)
     assert main(["process-replay", "MAB", "--ref", str(tmp_path)]) == 2
     assert "--update-refs" in capsys.readouterr().err
+
+
+def test_the_replayed_mab_is_built_for_virtual_time(matrix: Matrix) -> None:
+    """A replay's clock is virtual: the MAB solves in its step (no worker thread taking
+    results up by the wall clock, which a busy host moves) and has no CPU-time budget. Built
+    for real time it gave a different replay now and then on a busy machine (one
+    ``--update-refs`` after another did not say PASS)."""
+    app = CONFIGS["MAB"].build_app(matrix)
+    assert isinstance(app, MabApp)
+    assert not app.mpc_task.threaded
+    assert app.config.solve_budget == float("inf")

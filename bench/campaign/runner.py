@@ -77,6 +77,7 @@ def run_campaign(
         raise ValueError(f"keep must be one of {KEEP}, not {keep!r}")
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {EXECUTORS}, not {executor!r}")
+    out = out.resolve()  # a Ray worker's working folder is not necessarily ours
     (out / "runs").mkdir(parents=True, exist_ok=True)
     (out / "campaign.json").write_text(json.dumps(_manifest(campaign), indent=1))
     done = finished_keys(out)
@@ -131,6 +132,8 @@ def _on_ray(
     from ray.exceptions import RayError  # noqa: PLC0415
 
     pending: list[Any] = []
+    if not todo:
+        return  # nothing to run: no Ray instance to start
     if address is None:
         ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
     else:

@@ -136,10 +136,15 @@ class ReplayConfig:
     ignore: Mapping[str, str]
 
     def build_app(self, matrix: Matrix, node_args: Sequence[str] = ()) -> Application:
-        """The application exactly as ``python -m <node> NODE_ARGS`` would build it."""
+        """The application exactly as ``python -m <node> NODE_ARGS`` would build it on a
+        virtual-time bus: a replay's clock is virtual (:class:`ReplayClock`), so the node
+        must not measure itself against the wall clock (the MAB would solve on its own
+        thread and take each result up when the wall clock says, which a busy host moves)."""
         parser = node_argument_parser(f"process-replay {self.node}", f"{self.node} replay")
         self.add_arguments(parser)
-        return self.from_arguments(matrix, parser.parse_args(list(node_args)))
+        args = parser.parse_args(list(node_args))
+        args.virtual_time = True  # as canloop.runner sets it for a virtual-time bus
+        return self.from_arguments(matrix, args)
 
 
 # The alive counter is compared exactly: it advances once per transmission, so a skipped or
