@@ -17,6 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from bench.campaign.plots import coordinates, grid_axes, pass_grid
 from bench.campaign.runner import make_row, prune, read_rows, run_campaign
 from bench.campaign.spec import Campaign, CampaignError, RunSpec, expand, load
 from bench.campaign.tables import summary_markdown, write_tables
@@ -162,6 +163,39 @@ def test_a_passing_run_keeps_its_summary_and_report_not_its_trace(tmp_path: Path
     (tmp_path / "logs" / "MAB.log").write_text("x")
     prune(tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["report.png", "summary.json"]
+
+
+def _grid_rows() -> list[dict[str, Any]]:
+    rows = []
+    for decel in ("3", "1", "2"):
+        for speed in ("20", "15"):
+            passed = not (decel == "3" and speed == "20")
+            rows.append({"key": f"{decel}-{speed}", "scenario": CASE, "param_decel": decel,
+                         "param_speed": speed, "faults": "none", "passed": passed,
+                         "failed_criteria": "" if passed else "gap", "criterion:gap": passed,
+                         "measured:gap": float(decel) * float(speed), "wall_s": 1.0,
+                         "error": "", "folder": "x"})  # fmt: skip
+    return rows
+
+
+def test_the_pass_grid_counts_runs_per_cell_over_the_two_most_swept_coordinates() -> None:
+    rows = _grid_rows()
+    assert coordinates(rows) == {"param_decel": ["3", "1", "2"], "param_speed": ["20", "15"]}
+    assert grid_axes(rows) == ("param_decel", "param_speed")
+    xs, ys, cells = pass_grid(rows, "param_decel", "param_speed")
+    assert (xs, ys) == (["1", "2", "3"], ["15", "20"])  # numbers in numeric order
+    assert cells == [[(1, 1), (1, 1), (1, 1)], [(1, 1), (1, 1), (0, 1)]]
+    assert grid_axes([r for r in rows if r["param_speed"] == "20"]) is None  # one swept
+
+
+def test_the_report_links_its_pictures(tmp_path: Path) -> None:
+    campaign = expand({"scenario": CASE, "params": {"decel": [1, 2, 3], "speed": [15, 20]}},
+                      tmp_path / "c.toml")  # fmt: skip
+    write_tables(_grid_rows(), tmp_path, campaign)
+    assert (tmp_path / "distributions.png").stat().st_size > 1000
+    assert (tmp_path / "grid.png").stat().st_size > 1000
+    report = (tmp_path / "campaign.md").read_text()
+    assert "![distributions](distributions.png)" in report and "![grid](grid.png)" in report
 
 
 def _campaign_file(tmp_path: Path) -> Path:

@@ -1,7 +1,7 @@
 """A campaign's results: one row per run in CSV (the standard library's csv) and Parquet
-(pyarrow), and ``campaign.md``: the pass rate per criterion and the worst runs, with links
-to their folders. Every row has every column (a run that was not judged has no criteria:
-empty there)."""
+(pyarrow), and ``campaign.md``: the pass rate per criterion, the worst runs with links to
+their folders, and the pictures (bench/campaign/plots.py). Every row has every column (a
+run that was not judged has no criteria: empty there)."""
 
 from __future__ import annotations
 
@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING, Any
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from bench.campaign.plots import write_plots
 
 if TYPE_CHECKING:
     from bench.campaign.spec import Campaign
@@ -28,7 +30,12 @@ def write_tables(rows: list[dict[str, Any]], out: Path, campaign: Campaign) -> N
         writer.writerows(full)
     table = pa.Table.from_pylist(full) if full else pa.table({})
     pq.write_table(table, out / "results.parquet")
-    (out / "campaign.md").write_text(summary_markdown(rows, campaign))
+    text = summary_markdown(rows, campaign)
+    pictures = write_plots(rows, out)
+    if pictures:
+        text += "\n## Pictures\n\n" + "\n".join(f"![{p.stem}]({p.name})" for p in pictures)
+        text += "\n"
+    (out / "campaign.md").write_text(text)
 
 
 def summary_markdown(rows: list[dict[str, Any]], campaign: Campaign) -> str:
