@@ -13,19 +13,17 @@ way: bands of impact speed).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
+from bench.analysis.run_context import RunContext, Verdicts
 from bench.analysis.signals import decode_messages
 from bench.catalogue import limits
 from bench.catalogue import set_speed as set_speed_response
 from bench.catalogue.case import Bound, Case, Criterion
 from bench.trace import rates
 from bench.trace.checks import WARMUP
-
-if TYPE_CHECKING:  # the scenarios import this module: bench.scenarios.catalogue
-    from bench.scenarios.base import RunContext, Verdicts
 
 MESSAGES = (
     "ENV_GroundTruth",
