@@ -64,8 +64,8 @@ class RunSpec:
         args = [self.scenario, "--clock", self.clock]
         for name, value in sorted(self.values.items()):
             if name == "param":
-                for item in filter(None, value.split(";")):
-                    args += ["--param", item]
+                for param, number in self.params():
+                    args += ["--param", f"{param}={number}"]
             else:
                 args += [f"--{name}", value]
         if self.faults is not None:
@@ -74,12 +74,15 @@ class RunSpec:
             args += ["--duration", f"{self.duration:g}"]
         return args
 
+    def params(self) -> list[tuple[str, str]]:
+        """The case parameters (NAME, VALUE as given) of the ``param`` option's "a=1;b=2"."""
+        items = filter(None, self.values.get("param", "").split(";"))
+        return [(name, value) for name, _, value in (i.partition("=") for i in items)]
+
     def labels(self) -> dict[str, str]:
         """The run's coordinates for a results row: each option and parameter, the plan."""
         out = {k: v for k, v in self.values.items() if k != "param"}
-        for item in filter(None, self.values.get("param", "").split(";")):
-            name, _, value = item.partition("=")
-            out[f"param_{name}"] = value
+        out.update((f"param_{name}", value) for name, value in self.params())
         out["faults"] = self.faults.name if self.faults is not None else NO_FAULTS
         return out
 
