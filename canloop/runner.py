@@ -21,6 +21,7 @@ from canloop.com.matrix import Matrix, MatrixError, acceptance_filters
 from canloop.com.node import Application, Node
 from canloop.com.secoc import KeyFileError, default_keyring
 from canloop.diag import ecu as diagnostics
+from canloop.embedded.in_process import scheduler_for
 from canloop.embedded.interface import EmbeddedBus
 from canloop.faults import FaultEngine, FaultPlan, FaultPlanError, bus_arbitrates, install
 from canloop.lifeline import die_with_parent
@@ -67,13 +68,20 @@ def run_node_process(
 
 
 def run_node(node_name: str, app_factory: AppFactory, args: argparse.Namespace) -> int:
-    """Run one node until it is stopped (SIGINT/SIGTERM, bench stop, or ``--duration``)."""
-    die_with_parent()
-    logging.basicConfig(
-        level=args.log_level.upper(),
-        stream=sys.stderr,
-        format=f"%(asctime)s {node_name} %(levelname)s %(message)s",
-    )
+    """Run one node until it is stopped (SIGINT/SIGTERM, bench stop, or ``--duration``).
+
+    Co-scheduled (its bus's hub in this process, :mod:`canloop.embedded.in_process`), the
+    node is one greenlet of the bench's process: the process, its logging, its signals and
+    its garbage collector are the bench's, so none of them is set up here.
+    """
+    co_scheduled = _co_scheduled(args.bus)
+    if not co_scheduled:
+        die_with_parent()
+        logging.basicConfig(
+            level=args.log_level.upper(),
+            stream=sys.stderr,
+            format=f"%(asctime)s {node_name} %(levelname)s %(message)s",
+        )
     if args.stats_out is not None and not args.stats_out.parent.is_dir():
         print(f"{node_name}: --stats-out {args.stats_out}: no such folder", file=sys.stderr)
         return 2
@@ -134,22 +142,42 @@ def run_node(node_name: str, app_factory: AppFactory, args: argparse.Namespace) 
         scheduling = None if spec.is_virtual_time else realtime.configure(realtime.NODE_PRIORITY)
         if scheduling is not None:
             logging.getLogger(node_name).info("scheduling: %s", scheduling)
-        signal.signal(signal.SIGTERM, node.request_stop)
-        signal.signal(signal.SIGINT, node.request_stop)
-        # Everything built so far (the DBC, the codecs, casadi's solver, SUMO's network)
-        # lives for the whole run: frozen out of the collector, a full collection then
-        # scans only what the loop allocates. Unfrozen, one such pass cost the MAB 40 ms
-        # of CPU in one 20 ms step (a deadline miss that was neither the controller's nor
-        # the OS's); openpilot keeps the collector off its control loops for the same reason.
-        gc.collect()
-        gc.freeze()
+        if not co_scheduled:
+            signal.signal(signal.SIGTERM, node.request_stop)
+            signal.signal(signal.SIGINT, node.request_stop)
+            _freeze_what_lives_for_the_run()
         run_profiled(node_name, lambda: node.run(args.duration))
         if args.stats_out is not None:
             stats = node.stats()
-            stats["scheduling"] = scheduling or {"policy": "lockstep (virtual time)"}
+            stats["scheduling"] = scheduling or {
+                "policy": "co-scheduled (virtual time)"
+                if co_scheduled
+                else "lockstep (virtual time)"
+            }
             if engine is not None:
                 stats["faults"] = engine.summary()
             args.stats_out.write_text(json.dumps(stats, indent=2, default=str))
     finally:
         bus.shutdown()
     return 0
+
+
+def _co_scheduled(bus_spec: str) -> bool:
+    try:
+        spec = parse_bus_spec(bus_spec)
+    except BusSpecError:
+        return False  # said below, where every spec error is
+    return spec.is_embedded and scheduler_for(spec.channel) is not None
+
+
+def _freeze_what_lives_for_the_run() -> None:
+    """Keep the collector off what the node built before its loop."""
+    # Everything built so far (the DBC, the codecs, casadi's solver, SUMO's network)
+    # lives for the whole run: frozen out of the collector, a full collection then
+    # scans only what the loop allocates. Unfrozen, one such pass cost the MAB 40 ms
+    # of CPU in one 20 ms step (a deadline miss that was neither the controller's nor
+    # the OS's); openpilot keeps the collector off its control loops for the same reason.
+    # (Not co-scheduled: frozen objects are never collected, and the bench's process
+    # may hold many runs, e.g. a Ray worker's.)
+    gc.collect()
+    gc.freeze()

@@ -50,7 +50,7 @@ def test_the_matrix_is_the_product_of_its_axes_with_stable_order_free_keys(
     }
     for run in campaign.runs:
         args = run.cli_arguments()
-        assert args[:3] == [CASE, "--clock", "virtual"]
+        assert args[:5] == [CASE, "--clock", "virtual", "--exec", "co-scheduled"]
         assert args.count("--param") == 2 and args.count("--seed") == 1
 
 
@@ -70,11 +70,17 @@ def test_the_key_follows_the_fault_plan_s_content_not_its_name(tmp_path: Path) -
     copy = tmp_path / "renamed.toml"
     copy.write_bytes(FAULTS.read_bytes())
     (tmp_path / "c.toml").touch()
-    here = expand({"scenario": "catchup", "faults": [str(FAULTS)]}, tmp_path / "c.toml")
-    there = expand({"scenario": "catchup", "faults": ["renamed.toml"]}, tmp_path / "c.toml")
-    none = expand({"scenario": "catchup"}, tmp_path / "c.toml")
+    # The plan restarts a node: its process, so the runs are not co-scheduled.
+    process = {"scenario": "catchup", "execution": "process"}
+    here = expand({**process, "faults": [str(FAULTS)]}, tmp_path / "c.toml")
+    there = expand({**process, "faults": ["renamed.toml"]}, tmp_path / "c.toml")
+    none = expand({"scenario": "catchup"}, tmp_path / "c.toml")  # co-scheduled: the same key
     assert here.runs[0].key == there.runs[0].key != none.runs[0].key
+    assert none.runs[0].key == expand(process, tmp_path / "c.toml").runs[0].key
     assert here.runs[0].cli_arguments()[-2:] == ["--faults", str(FAULTS)]
+    with pytest.raises(CampaignError, match=r"c.toml: faults: catchup_inputs.toml has node "
+                       r"faults .*: set execution = \"process\""):  # fmt: skip
+        expand({"scenario": "catchup", "faults": [str(FAULTS)]}, tmp_path / "c.toml")
 
 
 @pytest.mark.parametrize(
@@ -90,6 +96,9 @@ def test_the_key_follows_the_fault_plan_s_content_not_its_name(tmp_path: Path) -
         ('scenario = "catchup"\nseeds = [true]', "seeds: True: want a string or a number"),
         ('scenario = "catchup"\nfaults = ["missing.toml"]', "faults: missing.toml: no such file"),
         ('scenario = "catchup"\nclock = "fast"', "clock: 'fast': want one of virtual, real"),
+        ('scenario = "catchup"\nexecution = "threads"', "execution: 'threads': want one of"),
+        ('scenario = "catchup"\nclock = "real"\nexecution = "co-scheduled"',
+         "execution: co-scheduled runs in virtual time only"),
         ('scenario = "catchup"\nduration = -1', "duration: -1: want seconds > 0"),
         ('scenario = "catchup"\nseeds = [1]\n[options]\nseed = [2]', "seeds: given twice"),
         ('scenario = "catchup"\n[options]\nseed = ["x"]', "options: "),
@@ -268,6 +277,6 @@ def test_ray_and_the_local_pool_give_the_same_rows_and_traces(tmp_path: Path) ->
 def test_run_spec_arguments_for_a_plain_scenario() -> None:
     run = RunSpec("k", "catchup", {"seed": "3"}, None, "real", 12.5)
     assert run.cli_arguments() == [
-        "catchup", "--clock", "real", "--seed", "3", "--duration", "12.5"
+        "catchup", "--clock", "real", "--exec", "process", "--seed", "3", "--duration", "12.5"
     ]  # fmt: skip
     assert run.labels() == {"seed": "3", "faults": "none"}

@@ -1,4 +1,4 @@
-"""The paper's first HIL experiment end to end: every node its own process, all over CAN.
+"""The paper's first HIL experiment end to end: every node on the bus, all over CAN.
 
 The closed loop is judged on a virtual-time run (deterministic): no collision, the gap never
 below d_min - 0.5 m, the ego follows the front car's speed within 0.5 m/s over the last
@@ -39,8 +39,10 @@ def _run(tmp_path_factory: pytest.TempPathFactory, *args: str) -> tuple[Any, dic
 
 @pytest.fixture(scope="module")
 def catchup(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, dict[str, Any], Path]:
-    """The closed loop, judged where it is deterministic: in virtual time (issue 13)."""
-    return _run(tmp_path_factory, "--clock", "virtual")
+    """The closed loop, judged where it is deterministic: in virtual time (issue 13), every
+    node co-scheduled in one process (issue 17: the same trace as one process per node,
+    tests/test_virtual_time.py), which costs the suite less CPU."""
+    return _run(tmp_path_factory, "--clock", "virtual", "--exec", "co-scheduled")
 
 
 @pytest.fixture(scope="module")

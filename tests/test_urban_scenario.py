@@ -1,10 +1,12 @@
 """The paper's second HIL experiment end to end: ``canloop run urban`` in virtual time.
 
-Slow part: three seeds with the eco-ACC and one with the IDM baseline, every node its own
-process, all over the embedded bus in lockstep (deterministic). Every pass criterion of the
-issue is asserted from the trace-derived metrics in summary.json; a failure names the seed
-and what was measured. Fast part: the stop-at-route-end logic, the scenario options, the
-metrics on a small synthetic trace, and the comparison table.
+Slow part: three seeds with the eco-ACC and one with the IDM baseline, all over the embedded
+bus in lockstep (deterministic), co-scheduled: every node of a run in one process, the same
+trace as one process per node (tests/test_co_scheduled.py) for about two thirds of the CPU.
+Every pass criterion of the issue is asserted from the trace-derived metrics in
+summary.json; a failure names the seed and what was measured. Fast part: the
+stop-at-route-end logic, the scenario options, the metrics on a small synthetic trace, and
+the comparison table.
 """
 
 from __future__ import annotations
@@ -37,8 +39,8 @@ from tests.nodes import run_cli
 
 ECO_SEEDS = (1, 2, 3)
 BASELINE_SEED = 1
-PARALLEL_RUNS = 4  # all four at once: a lockstep run is latency-bound (~60 % of a core)
-STARTUP_WAIT = 120  # s: four ENVs warming SUMO up at once on two shared cores
+PARALLEL_RUNS = 2  # a co-scheduled run keeps one core busy: one run per core
+STARTUP_WAIT = 120  # s: ENVs warming SUMO up on shared cores
 
 # -- the runs (slow) ----------------------------------------------------------------------
 
@@ -47,7 +49,7 @@ def _run(out: Path, seed: int, controller: str) -> dict[str, Any]:
     bus = f"canloop:u{uuid.uuid4().hex[:10]}"
     result = run_cli(
         "run", "urban", "--out", str(out), "--seed", str(seed), "--controller", controller,
-        "--clock", "virtual", "--bus", bus,
+        "--clock", "virtual", "--exec", "co-scheduled", "--bus", bus,
         "--wait", str(STARTUP_WAIT),
         timeout=900,
     )  # fmt: skip

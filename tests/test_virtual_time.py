@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import threading
@@ -365,31 +366,37 @@ def test_virtual_time_is_refused_with_real_hardware() -> None:
 
 
 @pytest.mark.slow
-def test_catchup_in_virtual_time_passes_and_is_byte_identical_twice(
+def test_catchup_in_virtual_time_passes_and_is_byte_identical_in_both_executions(
     tmp_path: Path, bus_name: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    traces = []
-    for run in ("a", "b", "no-grants"):
-        if run == "no-grants":  # every deadline released through the hub: the same trace
+    """Each node its own process, then all co-scheduled in one (issue 17), then co-scheduled
+    with every deadline released through the hub: the same trace, byte for byte."""
+    traces, lockstep = [], []
+    for run in ("process", "co-scheduled", "no-grants"):
+        if run == "no-grants":
             monkeypatch.setenv("CANLOOP_VIRTUAL_GRANTS", "0")
         out = tmp_path / run
+        execution = "process" if run == "process" else "co-scheduled"
         result = run_cli(
             "run", "catchup", "--clock", "virtual", "--bus", f"canloop:{bus_name}",
-            "--out", str(out), timeout=300,
+            "--exec", execution, "--out", str(out), timeout=300,
         )  # fmt: skip
         assert result.returncode == 0, result.stdout + result.stderr
         traces.append((out / "trace.log").read_bytes())
+        lockstep.append(json.loads((out / "summary.json").read_text())["lockstep"])
     assert len(traces[0]) > 1_000_000
     assert traces[0] == traces[1] == traces[2]
     grants = re.findall(
         r"(\d+) releases, (\d+) of them with a grant", paths.log_path(bus_name).read_text()
     )
-    assert len(grants) == 3
+    assert len(grants) == 1  # the process run's hub; the co-scheduled ones were in-process
     assert int(grants[0][1]) > 1000  # the PLANT, alone at every other 10 ms instant
-    assert int(grants[2][1]) == 0
+    assert lockstep[1]["grants"] == int(grants[0][1])  # the same lockstep, step for step
+    assert lockstep[1]["releases"] == int(grants[0][0])
+    assert lockstep[2]["grants"] == 0
     assert SCENARIOS["catchup"].run_time == 90.0
     # Timing assertions become exact: every periodic message on its DBC cycle to the µs.
-    frames = load_frames(tmp_path / "a" / "trace.log")
+    frames = load_frames(tmp_path / "process" / "trace.log")
     matrix = Matrix.load()
     for spec in matrix.messages:
         if not spec.cycle_time or "BENCH" in spec.senders:

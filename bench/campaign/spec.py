@@ -36,11 +36,12 @@ from bench.scenarios import SCENARIOS
 from bench.scenarios.base import ScenarioOptionError
 from canloop.com.matrix import Matrix
 from canloop.faults import FaultPlan
-from canloop.faults.plan import FaultPlanError
+from canloop.faults.plan import NODE_KINDS, FaultPlanError
 
 NO_FAULTS = "none"
 CLOCKS = ("virtual", "real")
-TOP_KEYS = {"scenario", "seeds", "faults", "clock", "duration", "options", "params"}
+TOP_KEYS = {"scenario", "seeds", "faults", "clock", "execution", "duration", "options", "params"}
+EXECUTIONS = ("co-scheduled", "process")  # bench.harness.co_scheduled: the same trace either way
 MAX_RANGE_VALUES = 10_000  # a range that expands beyond this is a typo, not a campaign
 
 
@@ -58,10 +59,12 @@ class RunSpec:
     faults: Path | None
     clock: str
     duration: float | None = None
+    #: how the nodes run; not part of the key, since both give the same trace
+    execution: str = "process"
 
     def cli_arguments(self) -> list[str]:
         """The ``canloop run`` arguments of this run (without --out and --bus)."""
-        args = [self.scenario, "--clock", self.clock]
+        args = [self.scenario, "--clock", self.clock, "--exec", self.execution]
         for name, value in sorted(self.values.items()):
             if name == "param":
                 for param, number in self.params():
@@ -121,6 +124,13 @@ def expand(raw: Mapping[str, Any], path: Path) -> Campaign:
     clock = raw.get("clock", "virtual")
     if clock not in CLOCKS:
         raise fail("clock", f"{clock!r}: want one of {', '.join(CLOCKS)}")
+    # Virtual time runs co-scheduled unless the file says otherwise: one process per run,
+    # the same trace, less CPU. Real time needs a process per node.
+    execution = raw.get("execution", "co-scheduled" if clock == "virtual" else "process")
+    if execution not in EXECUTIONS:
+        raise fail("execution", f"{execution!r}: want one of {', '.join(EXECUTIONS)}")
+    if execution == "co-scheduled" and clock != "virtual":
+        raise fail("execution", 'co-scheduled runs in virtual time only (clock = "virtual")')
     duration = raw.get("duration")
     if duration is not None and (
         isinstance(duration, bool)
@@ -143,6 +153,14 @@ def expand(raw: Mapping[str, Any], path: Path) -> Campaign:
         axes["seed"] = _values(raw["seeds"], "seeds", fail)
     param_axes = {k: _values(v, f"params.{k}", fail) for k, v in params.items()}
     plans = _plans(raw.get("faults", [NO_FAULTS]), path, fail)
+    if execution == "co-scheduled":
+        for plan_path in filter(None, plans):
+            if any(f.kind in NODE_KINDS for f in FaultPlan.load(plan_path, Matrix.load()).faults):
+                raise fail(
+                    "faults",
+                    f"{plan_path.name} has node faults (kill, hang, restart), which act on a "
+                    'node\'s process: set execution = "process"',
+                )
 
     runs: dict[str, RunSpec] = {}
     names, param_names = sorted(axes), sorted(param_axes)
@@ -163,7 +181,9 @@ def expand(raw: Mapping[str, Any], path: Path) -> Campaign:
             raise fail("options" if "param" not in str(exc) else "params", str(exc)) from None
         chosen = {k: str(v) for k, v in configured.values.items() if k in values}
         key = run_key(name, chosen, plan, clock, duration)
-        run = RunSpec(key, name, chosen, plan, clock, None if duration is None else float(duration))
+        run = RunSpec(
+            key, name, chosen, plan, clock, None if duration is None else float(duration), execution
+        )
         runs.setdefault(run.key, run)  # the same run twice (e.g. 1.0 and 1) is one run
     return Campaign(path, name, clock, tuple(runs.values()))
 

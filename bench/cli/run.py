@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.faults import check_nodes, with_faults
+from bench.harness.co_scheduled import EXECUTIONS, CoScheduledError, check_plan
 from bench.harness.run import TRACES_DIR, check_virtual_time, new_run_dir
 from bench.harness.scenario_run import JudgedRun, run_scenario
 from bench.scenarios import SCENARIOS
@@ -82,6 +83,14 @@ def _add_options(parser: argparse.ArgumentParser) -> None:
         choices=("real", "virtual"),
         default="real",
         help="virtual: lockstep on the embedded bus, deterministic and faster than real time",
+    )
+    parser.add_argument(
+        "--exec",
+        dest="execution",
+        choices=EXECUTIONS,
+        default="process",
+        help="co-scheduled (virtual time only): every node in this one process, the same "
+        "trace byte for byte, less CPU; process (default): each node its own process",
     )
     parser.add_argument(
         "--trace-format",
@@ -161,8 +170,14 @@ def run(args: argparse.Namespace) -> int:
         plan = FaultPlan.load(args.faults, matrix) if args.faults is not None else None
         if plan is not None:
             check_nodes(plan, processes)
-        if args.clock == "virtual":
+            if args.execution == "co-scheduled":
+                check_plan(plan, args.faults)
+        if args.clock == "virtual" or spec.is_virtual_time:
             check_virtual_time(spec, tuple(args.without))
+        elif args.execution == "co-scheduled":
+            raise CoScheduledError(
+                "--exec co-scheduled runs in virtual time only: add --clock virtual"
+            )
         out = prepare_out(args.out, scenario.name)
     except (MatrixError, BusSpecError, ValueError, FileExistsError) as exc:
         print(f"canloop run: {exc}", file=sys.stderr)
@@ -180,7 +195,8 @@ def run(args: argparse.Namespace) -> int:
         + (f"; waiting for external: {', '.join(external)}" if external else "")
     )
     ends = "until it finishes, at most " if scenario.finish_when else ""
-    print(f"  {ends}{duration:.0f} s in RUN ({args.clock} time); output {out}", flush=True)
+    how = ", co-scheduled" if args.execution == "co-scheduled" else ""
+    print(f"  {ends}{duration:.0f} s in RUN ({args.clock} time{how}); output {out}", flush=True)
     try:
         judged = run_scenario(
             scenario,
@@ -193,8 +209,10 @@ def run(args: argparse.Namespace) -> int:
             without=external,
             trace_name=f"trace.{args.trace_format}",
             progress=_progress,
+            execution=args.execution,
         )
-    except BusSpecError as exc:  # the bus cannot be opened (driver missing) or is in use
+    except (BusSpecError, CoScheduledError) as exc:  # the bus cannot be opened, is in use,
+        # or the run needs what co-scheduling cannot do (node faults)
         with contextlib.suppress(OSError):
             out.rmdir()  # nothing ran: leave no empty run folder behind (kept if not empty)
         print(f"canloop run: {exc}", file=sys.stderr)

@@ -27,6 +27,7 @@ from pathlib import Path
 import can
 
 from bench.trace.writers import open_writer
+from canloop.embedded.interface import EmbeddedBus
 
 log = logging.getLogger(__name__)
 
@@ -145,5 +146,19 @@ class ListeningRecorder(TraceRecorder):
     def close(self) -> None:
         self._stopping.set()
         self._thread.join()
+        self.bus.shutdown()
+        super().close()
+
+
+class InlineRecorder(TraceRecorder):
+    """Records a co-scheduled bus's frames as its in-process hub delivers them (see
+    :meth:`canloop.embedded.interface.EmbeddedBus.deliver_to`): no thread, no queue."""
+
+    def __init__(self, path: Path, bus: EmbeddedBus) -> None:
+        super().__init__(path)
+        self.bus = bus
+        bus.deliver_to(self)
+
+    def close(self) -> None:
         self.bus.shutdown()
         super().close()

@@ -19,8 +19,19 @@ from typing import Any
 
 import can
 
+from bench.harness.co_scheduled import (
+    EXECUTIONS,
+    CoScheduledError,
+    CoScheduledSupervisor,
+    check_co_scheduled,
+)
 from bench.harness.cpu_meter import CpuMeter
-from bench.harness.recorder import BackgroundRecorder, ListeningRecorder, deepen_receive_queue
+from bench.harness.recorder import (
+    BackgroundRecorder,
+    InlineRecorder,
+    ListeningRecorder,
+    deepen_receive_queue,
+)
 from bench.harness.sequencer import ScenarioSequencer, Timing
 from bench.harness.supervisor import Supervisor
 from bench.scenarios.processes import RESTBUS, ProcessSpec
@@ -32,6 +43,8 @@ from canloop.com.rx import Receiver
 from canloop.diag import ecu as diag_ecu
 from canloop.diag.description import load as load_description
 from canloop.diag.readout import FaultMemoryReadout
+from canloop.embedded.in_process import CoScheduler
+from canloop.embedded.in_process import co_scheduled as co_scheduled_bus
 from canloop.embedded.interface import EmbeddedBus, VirtualTimeStallError
 from canloop.embedded.wire import ClockMode
 
@@ -59,6 +72,10 @@ class RunResult:
     #: each ECU's fault memory as the bench read it over UDS after RUN
     #: (canloop.diag.readout; empty: no ECU to read, or the run never reached READOUT)
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    #: "process" (each node its own process) or "co-scheduled" (all in the bench's)
+    execution: str = "process"
+    #: co-scheduled: the in-process hub's count of releases and of grants among them
+    lockstep: dict[str, int] = field(default_factory=dict)
 
     @property
     def realtime_factor(self) -> float | None:
@@ -83,6 +100,8 @@ class RunResult:
             "aborted": self.aborted,
             "never_heard": self.never_heard,
             "clock": self.clock,
+            "execution": self.execution,
+            "lockstep": self.lockstep,
             "run_wall_time_s": self.run_wall_time,
             "realtime_factor": self.realtime_factor,
             "run_cpu_s": self.run_cpu,
@@ -211,6 +230,7 @@ def run_bench(
     progress_every: float = 5.0,
     clock: str = "real",
     finish_when: Callable[[Receiver], bool] | None = None,
+    execution: str = "process",
 ) -> RunResult:
     """Run ``processes`` plus the bench node until the scenario ends.
 
@@ -223,12 +243,70 @@ def run_bench(
     ``finish_when(rx)``: checked every sequencer period in RUN with everything the bench has
     received; RUN ends when it holds (``timing.run_time`` is then the safety net, and
     ``RunResult.ended_by`` says which one ended the run).
+    ``execution="co-scheduled"`` (virtual time only): every node runs in this process, on
+    the same lockstep, with the same trace (:mod:`bench.harness.co_scheduled`).
     """
     spec = parse_bus_spec(bus_spec) if isinstance(bus_spec, str) else bus_spec
     virtual = clock == "virtual" or spec.is_virtual_time
+    if execution not in EXECUTIONS:
+        raise CoScheduledError(f"execution {execution!r}: choose from {', '.join(EXECUTIONS)}")
+    co_scheduled = execution == "co-scheduled"
+    if co_scheduled and not virtual:
+        raise CoScheduledError(
+            "co-scheduled execution runs in virtual time only (--clock virtual): in real time "
+            "each node needs its own process"
+        )
     if virtual:
         check_virtual_time(spec, wait_for)
         spec = spec.with_options(clock="virtual")
+    if not co_scheduled:
+        return _run_bench(
+            processes=processes,
+            spec=spec,
+            matrix=matrix,
+            timing=timing,
+            run_dir=run_dir,
+            trace_name=trace_name,
+            wait_for=wait_for,
+            progress=progress,
+            progress_every=progress_every,
+            virtual=virtual,
+            finish_when=finish_when,
+            scheduler=None,
+        )
+    check_co_scheduled(processes, str(matrix.path))
+    with co_scheduled_bus(spec.channel, int(spec.options.get("bitrate", 0))) as scheduler:
+        return _run_bench(
+            processes=processes,
+            spec=spec,
+            matrix=matrix,
+            timing=timing,
+            run_dir=run_dir,
+            trace_name=trace_name,
+            wait_for=wait_for,
+            progress=progress,
+            progress_every=progress_every,
+            virtual=virtual,
+            finish_when=finish_when,
+            scheduler=scheduler,
+        )
+
+
+def _run_bench(
+    *,
+    processes: tuple[ProcessSpec, ...],
+    spec: BusSpec,
+    matrix: Matrix,
+    timing: Timing,
+    run_dir: Path,
+    trace_name: str,
+    wait_for: tuple[str, ...],
+    progress: Callable[[float, Receiver], None] | None,
+    progress_every: float,
+    virtual: bool,
+    finish_when: Callable[[Receiver], bool] | None,
+    scheduler: CoScheduler | None,
+) -> RunResult:
     extra: dict[str, object] = {"client_name": "BENCH"} if spec.is_embedded else {}
     if virtual:
         extra.update(participant=True, expect_participants=len(processes) + 1)
@@ -238,14 +316,24 @@ def run_bench(
     except BusInUseError:
         bus.shutdown()
         raise
-    recorder: BackgroundRecorder | ListeningRecorder
-    if spec.is_embedded:  # see bench.harness.recorder: a tap of its own, off the bench's path
+    recorder: BackgroundRecorder | ListeningRecorder | InlineRecorder
+    if scheduler is not None:  # the hub is in this process: it hands the recorder each frame
+        listener = open_bus(spec, client_name="RECORDER")
+        assert isinstance(listener, EmbeddedBus)
+        recorder = InlineRecorder(run_dir / trace_name, listener)
+    elif spec.is_embedded:  # see bench.harness.recorder: a tap of its own, off the bench's path
         recorder = ListeningRecorder(run_dir / trace_name, open_bus(spec, client_name="RECORDER"))
     else:
         # The bench's own socket takes every frame: a deep queue for a busy moment.
         log.info("bench: receive queue %s bytes", deepen_receive_queue(bus))
         recorder = BackgroundRecorder(run_dir / trace_name)
-    supervisor = Supervisor(processes, str(spec), str(matrix.path), run_dir / "logs")
+    supervisor = (
+        Supervisor(processes, str(spec), str(matrix.path), run_dir / "logs")
+        if scheduler is None
+        else CoScheduledSupervisor(
+            processes, str(spec), str(matrix.path), run_dir / "logs", scheduler
+        )
+    )
     node_clock: Clock = RealTimeClock()
     virtual_clock: VirtualClock | None = None
     if virtual:
@@ -287,7 +375,7 @@ def run_bench(
     if readout is not None:
         node.attach_diagnostics(readout)
     control = matrix.get("BENCH_Control")
-    if isinstance(recorder, ListeningRecorder):
+    if isinstance(recorder, ListeningRecorder | InlineRecorder):
         # What the bench acts on, its own BENCH_Control back (the run window, below) and the
         # ECUs' diagnostic replies.
         filters = acceptance_filters([*watched, control]) or []
@@ -302,6 +390,8 @@ def run_bench(
 
     def pids() -> dict[str, int]:
         found = {"BENCH": os.getpid()}
+        if scheduler is not None:
+            return found  # every node and the hub are this process
         if isinstance(bus, EmbeddedBus) and bus.hub_pid:
             found["HUB"] = bus.hub_pid
         found.update((name, proc.pid) for name, proc in supervisor.processes.items())
@@ -358,6 +448,10 @@ def run_bench(
         run_cpu=cpu.seconds,
         ended_by=sequencer.phase.ended_by,
         diagnostics=readout_summary(readout),
+        execution="process" if scheduler is None else "co-scheduled",
+        lockstep={}
+        if scheduler is None
+        else {"releases": scheduler.hub.releases, "grants": scheduler.hub.grants_given},
     )
     (run_dir / "summary.json").write_text(json.dumps(result.summary(), indent=2, default=str))
     return result

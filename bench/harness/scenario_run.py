@@ -87,6 +87,7 @@ def run_scenario(
     without: tuple[str, ...] = (),
     trace_name: str = "trace.log",
     progress: Callable[[float, Receiver], None] | None = None,
+    execution: str = "process",
 ) -> JudgedRun:
     """Run ``scenario`` (already configured) into the existing folder ``out`` and judge it."""
     run_time = scenario.run_time if duration is None else duration
@@ -101,6 +102,7 @@ def run_scenario(
         progress=progress,
         clock=clock,
         finish_when=scenario.finish_when,
+        execution=execution,
     )
     judged = JudgedRun(scenario, result)
     if result.ok:

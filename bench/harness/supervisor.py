@@ -139,20 +139,14 @@ class Supervisor:
     def _argv(self, spec: ProcessSpec) -> list[str]:
         return [*spec.argv(self.bus_spec, self.dbc), "--stats-out", str(self.stats_path(spec.name))]
 
-    def _spawn(self, spec: ProcessSpec) -> subprocess.Popen[bytes]:
+    def _spawn(self, spec: ProcessSpec) -> Any:  # a Popen, or what _launch gives instead
         argv = self._argv(spec)
         again = spec.name in self.records
         log_path = self.log_dir / f"{spec.name}.log"
         log_offset = log_path.stat().st_size if again and log_path.exists() else 0
         log_file = log_path.open("ab" if again else "wb")
         self._logs.append(log_file)
-        proc = subprocess.Popen(
-            argv,
-            stdin=subprocess.DEVNULL,
-            stdout=log_file,
-            stderr=subprocess.STDOUT,
-            env=child_environment(),  # a SIGKILLed bench takes its nodes with it
-        )
+        proc = self._launch(spec, argv, log_file)
         self.processes[spec.name] = proc
         if again:
             record = self.records[spec.name]
@@ -172,6 +166,16 @@ class Supervisor:
             record.event(record.started, f"started pid {proc.pid}")
             self.records[spec.name] = record
         return proc
+
+    def _launch(self, spec: ProcessSpec, argv: list[str], log_file: IO[bytes]) -> Any:
+        """Start one node (a ``subprocess.Popen``, or what behaves like one)."""
+        return subprocess.Popen(
+            argv,
+            stdin=subprocess.DEVNULL,
+            stdout=log_file,
+            stderr=subprocess.STDOUT,
+            env=child_environment(),  # a SIGKILLed bench takes its nodes with it
+        )
 
     def _plan_node_faults(self, spec: ProcessSpec) -> None:
         if not spec.faults:

@@ -154,7 +154,7 @@ class Hub:
     def __init__(
         self,
         name: str,
-        listener: socket.socket,
+        listener: socket.socket | None,
         *,
         idle_exit: float | None = None,
         max_queue_bytes: int = DEFAULT_MAX_QUEUE_BYTES,
@@ -168,7 +168,8 @@ class Hub:
         # epoll directly rather than selectors: its per-wakeup overhead is a visible part of
         # the round-trip latency budget.
         self.epoll = select.epoll()
-        self.epoll.register(listener.fileno(), select.EPOLLIN)
+        if listener is not None:  # None: clients in this process (canloop.embedded.in_process)
+            self.epoll.register(listener.fileno(), select.EPOLLIN)
         self._by_fd: dict[int, Client] = {}
         self._chunk = bytearray(_RECV_SIZE)
         self._chunk_view = memoryview(self._chunk)
@@ -228,7 +229,8 @@ class Hub:
                 return False
             with contextlib.suppress(FileNotFoundError):
                 paths.socket_path(self.name).unlink()
-            self.listener.close()
+            if self.listener is not None:
+                self.listener.close()
             return True
 
     def _shutdown(self) -> None:
@@ -239,7 +241,7 @@ class Hub:
                 while client.outq:
                     client.sock.sendall(client.outq.popleft())
             self._drop_client(client, "hub stopping")
-        if self.listener.fileno() >= 0:
+        if self.listener is not None and self.listener.fileno() >= 0:
             with contextlib.suppress(FileNotFoundError):
                 paths.socket_path(self.name).unlink()
             self.listener.close()
@@ -247,6 +249,8 @@ class Hub:
 
     # -- connections -------------------------------------------------------------------
     def _accept_pending(self) -> None:
+        if self.listener is None:
+            return
         while True:
             try:
                 sock, _ = self.listener.accept()

@@ -24,13 +24,14 @@ import threading
 import time
 import weakref
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import can
 from can import typechecking
 
-from canloop.embedded import broadcast_hub, paths, wire
+from canloop.embedded import broadcast_hub, in_process, paths, wire
 
 _RECV_SIZE = 1 << 18
 HUB_START_TIMEOUT = 15.0
@@ -108,9 +109,21 @@ class EmbeddedBus(can.BusABC):
             int(expect_participants),
             int(bitrate),
         )
-        self._sock, self.hub_pid, self.client_id, self.virtual_time = _connect(
-            name, self._hello, start_hub
-        )
+        # A co-scheduled channel (canloop.embedded.in_process) has its hub in this process.
+        scheduler = in_process.scheduler_for(name)
+        self._local: in_process.LocalEnd | None = None
+        if scheduler is not None:
+            try:
+                self._local, self.hub_pid, self.client_id, self.virtual_time = scheduler.connect(
+                    self._hello
+                )
+            except ValueError as exc:
+                raise can.CanInitializationError(str(exc)) from None
+            self._sock = socket.socket(socket.AF_UNIX)  # never connected: only closed
+        else:
+            self._sock, self.hub_pid, self.client_id, self.virtual_time = _connect(
+                name, self._hello, start_hub
+            )
         self._records_read = 1  # the WELCOME
         # A virtual-time participant between two waits: sends are batched (see send()).
         self._lockstep = self._hello.participant
@@ -153,6 +166,9 @@ class EmbeddedBus(can.BusABC):
                 if batched:
                     record = bytes(self._outbuf) + record
                     self._outbuf.clear()
+                if self._local is not None:
+                    self._local.send(record)
+                    return
                 if timeout is not None and not select.select([], [self._sock], [], timeout)[1]:
                     raise can.CanOperationError(
                         f"{self.channel_info}: send timed out after {timeout} s "
@@ -307,6 +323,8 @@ class EmbeddedBus(can.BusABC):
         if self._rxpos:
             del self._rxbuf[: self._rxpos]
             self._rxpos = 0
+        if self._local is not None:
+            return self._fill_local(self._local, timeout)
         deadline = None if timeout is None else time.monotonic() + timeout
         while len(self._rxbuf) < size:
             remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
@@ -330,6 +348,26 @@ class EmbeddedBus(can.BusABC):
             self._records_read = self._bytes_read // size
         return True
 
+    def _fill_local(self, end: in_process.LocalEnd, timeout: float | None) -> bool:
+        """:meth:`_fill` on a co-scheduled channel: what the in-process hub has sent."""
+        size = wire.RECORD_SIZE
+        end.scheduler.checkpoint(end)
+        while len(self._rxbuf) < size:
+            data = end.take()
+            if data:
+                self._rxbuf += data
+                self._bytes_read += len(data)
+                self._records_read = self._bytes_read // size
+                continue
+            if end.closed:
+                raise can.CanOperationError(f"{self.channel_info} is closed")
+            try:
+                if not end.wait(timeout):
+                    return False
+            except in_process.VirtualTimeDeadlockError as exc:
+                raise VirtualTimeStallError(str(exc)) from None
+        return True
+
     def shutdown(self) -> None:
         if self._closed:
             return
@@ -338,11 +376,31 @@ class EmbeddedBus(can.BusABC):
                 self._send_record(b"", batched=True)
         self._closed = True
         OPEN_BUSES.discard(self)
+        if self._local is not None:
+            self._local.close()
         with contextlib.suppress(OSError):
             # Half-close first: the hub reads everything we sent before it sees EOF.
             self._sock.shutdown(socket.SHUT_WR)
         self._sock.close()
         super().shutdown()
+
+    def deliver_to(self, callback: Callable[[can.Message], None]) -> None:
+        """Co-scheduled channels only: every frame for this bus goes to ``callback`` as the
+        hub sends it (on the hub's thread, in delivery order), instead of waiting to be read.
+        A listener (the trace recorder) then needs no thread of its own, whose wake-ups
+        would cost the lockstep's one thread its GIL for every frame."""
+        if self._local is None:
+            raise can.CanOperationError(f"{self.channel_info}: not co-scheduled")
+        size = wire.RECORD_SIZE
+        name = self._name
+
+        def frames(payload: bytes | bytearray) -> None:
+            view = memoryview(payload)
+            for offset in range(0, len(payload), size):
+                if payload[offset] == wire.KIND_FRAME:
+                    callback(wire.decode_frame(view[offset : offset + size], name))
+
+        self._local.sink = frames
 
     @property
     def records_read(self) -> int:
