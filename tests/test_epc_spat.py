@@ -7,7 +7,7 @@ from typing import cast
 
 import can
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from canloop.com.matrix import Matrix
@@ -192,6 +192,10 @@ times = st.one_of(st.floats(0.0, 409.4), st.just(UNKNOWN))
     st.floats(0.0, 40.0),
     st.floats(0.0, 0.3),
 )
+# Found by this test in a make test: a red said to end (0 s) before the red ahead of it
+# begins; the window then ended before it started.
+@example([(SignalState.GREEN, 0.0, 409.5, 1.0), (SignalState.RED, 409.5, 409.5, 409.5),
+          (SignalState.RED, 0.0, 0.0, 0.0)], 600.0, 0.7, 0.0023)  # fmt: skip
 def test_output_always_fits_the_dbc_and_is_a_window(
     raw: list[tuple[SignalState, float, float, float]], distance: float, speed: float, age: float
 ) -> None:

@@ -9,6 +9,10 @@ the route only: the full route takes four minutes of wall time. Process start-up
 DBC parsing, MPC build, SUMO network: the same in both modes) is reported separately as the
 whole command's wall time.
 
+Both scenarios also run co-scheduled (``--exec co-scheduled``: every node in the bench's
+process, pinned to one core), against the process-mode factor of the same run: issue 17's
+targets are 60x for the catch-up and 30x for urban there.
+
 Each scenario also gets the CPU its processes spend in RUN (``RunResult.run_cpu``): the
 budget the factor has to fit in, since ``CORES`` cores give ``CORES`` core-seconds per wall
 second to the nodes, the hub and the bench together (see :mod:`bench.harness.cpu_meter`).
@@ -16,9 +20,12 @@ second to the nodes, the hub and the bench together (see :mod:`bench.harness.cpu
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
 import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -33,16 +40,22 @@ from canloop.stats import median
 TARGET_FACTOR = 30.0  # issue 6: catch-up >= 30x real time in virtual time
 URBAN_TARGET_FACTOR = 20.0  # issue 6: urban >= 20x
 URBAN_REAL_TIME_WINDOW = 60.0  # s of RUN for urban's real-time baseline
+CO_SCHEDULED_TARGET = 60.0  # issue 17: catch-up co-scheduled >= 60x on one core
+URBAN_CO_SCHEDULED_TARGET = 30.0  # issue 17: urban co-scheduled >= 30x, SUMO included
 
 
 def _run(
-    clock: str, run_time: float, bitrate: int = 0, name: str = "catchup"
+    clock: str,
+    run_time: float,
+    bitrate: int = 0,
+    name: str = "catchup",
+    execution: str = "process",
 ) -> tuple[RunResult, float]:
     scenario = SCENARIOS[name]
     spec = f"canloop:perf{uuid.uuid4().hex[:8]}"
     if bitrate:
         spec += f",bitrate={bitrate}"
-    with tempfile.TemporaryDirectory(prefix="canloop-perf-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="canloop-perf-") as tmp, _one_core(execution):
         started = time.monotonic()
         result = run_bench(
             scenario.processes,
@@ -52,11 +65,63 @@ def _run(
             run_dir=Path(tmp),
             clock=clock,
             finish_when=scenario.finish_when,
+            execution=execution,
         )
         total = time.monotonic() - started
     if not result.ok:
         raise RuntimeError(f"{name} in {clock} time failed: {result.aborted}")
     return result, total
+
+
+@contextmanager
+def _one_core(execution: str) -> Iterator[None]:
+    """A co-scheduled run on one core (issue 17's targets are per core): the bench process,
+    and what it starts, pinned to the first core it may use; a process run as it is."""
+    if execution != "co-scheduled":
+        yield
+        return
+    allowed = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {min(allowed)})
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, allowed)
+
+
+def _co_scheduled_rows(
+    label: str, co: list[RunResult], process: list[RunResult], target: float
+) -> tuple[list[Row], dict[str, Any]]:
+    """The co-scheduled RUN factor (one core) against process mode's (every core), measured
+    in the same run, and the CPU each spent."""
+    factors = [r.realtime_factor or 0.0 for r in co]
+    base = median(r.realtime_factor or 0.0 for r in process)
+    cpu = [sum(r.run_cpu.values()) for r in co]
+    rows = [
+        Row(
+            "vtime",
+            f"{label} co-scheduled on one core, RUN factor",
+            "x real time",
+            median(factors),
+            base,
+            f"process mode on {CORES} cores",
+            True,
+            f">= {target:.0f}x",
+            median(factors) >= target,
+        ),
+        Row(
+            "vtime",
+            f"  {label} co-scheduled CPU in RUN",
+            "core-s",
+            median(cpu),
+            median(sum(r.run_cpu.values()) for r in process),
+            "process mode, all processes",
+            False,
+            "-",
+            None,
+        ),
+    ]
+    key = label.replace("-", "").replace(" ", "_")
+    return rows, {f"{key}_co_scheduled_factors": factors, f"{key}_co_scheduled_cpu_s": cpu}
 
 
 def _cpu_rows(
@@ -147,6 +212,12 @@ def run(quick: bool = False) -> tuple[list[Row], dict[str, Any]]:
         "catch-up", [r for r, _ in virtual], real, run_time, TARGET_FACTOR
     )
     rows += cpu_rows
+    co = [_run("virtual", run_time, execution="co-scheduled")[0] for _ in range(repeats)]
+    co_rows, co_details = _co_scheduled_rows(
+        "catch-up", co, [r for r, _ in virtual], CO_SCHEDULED_TARGET
+    )
+    rows += co_rows
+    cpu_details.update(co_details)
     urban_rows, urban_details = _urban(quick)
     rows += urban_rows
     details = {
@@ -190,8 +261,17 @@ def _urban(quick: bool) -> tuple[list[Row], dict[str, Any]]:
         "urban", [r for r, _ in virtual], real, median(run_lengths), URBAN_TARGET_FACTOR
     )
     rows += cpu_rows
+    co = [
+        _run("virtual", SCENARIOS["urban"].run_time, name="urban", execution="co-scheduled")[0]
+        for _ in range(1 if quick else 2)
+    ]
+    co_rows, co_details = _co_scheduled_rows(
+        "urban", co, [r for r, _ in virtual], URBAN_CO_SCHEDULED_TARGET
+    )
+    rows += co_rows
     details = {
         **cpu_details,
+        **co_details,
         "urban_virtual_factors": factors,
         "urban_virtual_run_s": run_lengths,
         "urban_real_factor": real.realtime_factor,

@@ -139,10 +139,12 @@ def stop_window(events: list[MovementEvent]) -> StopWindow:
                 if e.state == SignalState.RED:
                     red_start = min(red_start, t)
                 t = _likely_end(e)
-            end = _latest_end(run[-1])
+            # Never before the window's start: inconsistent SPaT (a later state said to end
+            # before an earlier one) must not give a window that ends before it begins.
+            end = max(_latest_end(run[-1]), start)
             if run[-1].state == SignalState.YELLOW and i + len(run) == len(events):
                 red_start, end = min(red_start, t), RED_UNKNOWN_END  # a red follows
-            return StopWindow(start, min(red_start, end), end)
+            return StopWindow(start, min(max(red_start, start), end), end)
         start = _likely_end(event)
         if start >= SPAT_TIME_UNKNOWN:
             return StopWindow(NO_RED, NO_RED, NO_RED)  # a state without end: no red known
