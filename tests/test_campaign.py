@@ -3,6 +3,7 @@ tables, and a real campaign of ``canloop run`` processes that is killed and resu
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -18,7 +19,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bench.campaign.plots import coordinates, grid_axes, pass_grid
-from bench.campaign.runner import make_row, prune, read_rows, run_campaign
+from bench.campaign.progress import CampaignProgress
+from bench.campaign.runner import Progress, make_row, prune, read_rows, run_campaign
 from bench.campaign.spec import Campaign, CampaignError, RunSpec, expand, load
 from bench.campaign.tables import summary_markdown, write_tables
 from bench.cli.main import main
@@ -239,7 +241,8 @@ def test_a_killed_campaign_resumes_with_only_its_unfinished_runs(tmp_path: Path)
     done = subprocess.run([*argv[:-2], "--workers", "2"], cwd=ROOT, capture_output=True,
                           text=True, timeout=300)  # fmt: skip
     assert done.returncode == 1, done.stderr  # both fail their criteria: the exit code says so
-    assert f"[1/1] {second.key}" in done.stdout and first.key not in done.stdout
+    assert "1 of 2 runs finished before: not run again" in done.stdout
+    assert f"[2/2] {second.key}" in done.stdout and first.key not in done.stdout
     assert row.stat().st_mtime_ns == before
     rows = read_rows(out, campaign.runs)
     assert [r["key"] for r in rows] == [first.key, second.key]
@@ -247,7 +250,8 @@ def test_a_killed_campaign_resumes_with_only_its_unfinished_runs(tmp_path: Path)
     assert all((out / r["folder"] / "trace.log").is_file() for r in rows)
     assert len(pq.read_table(out / "results.parquet")) == 2
     again = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert "[1/" not in again.stdout  # nothing left to run
+    assert "2 of 2 runs finished before" in again.stdout
+    assert "[1/" not in again.stdout and "[2/" not in again.stdout  # nothing left to run
 
 
 @pytest.mark.slow
@@ -280,3 +284,25 @@ def test_run_spec_arguments_for_a_plain_scenario() -> None:
         "catchup", "--clock", "real", "--exec", "process", "--seed", "3", "--duration", "12.5"
     ]  # fmt: skip
     assert run.labels() == {"seed": "3", "faults": "none"}
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_the_progress_bar_counts_runs_failures_and_the_ones_done_before(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    bar = _Terminal()
+    rows = [{"key": "a1", "passed": True, "error": None, "failed_criteria": "", "wall_s": 2.0},
+            {"key": "b2", "passed": False, "error": None, "failed_criteria": "no collision",
+             "wall_s": 3.5}]  # fmt: skip
+    with CampaignProgress(5, 2, bar_file=bar) as show:
+        for done, row in enumerate(rows, start=1):
+            show(Progress(done, 3, row, 30.0 * (3 - done)))
+    lines = capsys.readouterr().out.splitlines()
+    assert lines == ["  [3/5] a1 pass (2.0 s, about 1.0 min left)",
+                     "  [4/5] b2 FAIL no collision (3.5 s, about 0.5 min left)"]  # fmt: skip
+    drawn = bar.getvalue().split("\r")[-1]
+    assert "4/5" in drawn and "failed=1" in drawn, drawn

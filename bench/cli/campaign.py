@@ -11,7 +11,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from bench.campaign.runner import EXECUTORS, KEEP, Progress, run_campaign
+from bench.campaign.progress import CampaignProgress
+from bench.campaign.runner import EXECUTORS, KEEP, finished_keys, run_campaign
 from bench.campaign.spec import CampaignError, load
 
 
@@ -54,16 +55,20 @@ def campaign(args: argparse.Namespace) -> int:
     out = args.out or Path("campaigns") / args.file.stem
     print(f"canloop campaign {args.file}: {len(found.runs)} runs of {found.scenario} "
           f"({found.clock} time) into {out}", flush=True)  # fmt: skip
+    already = len(finished_keys(out) & {r.key for r in found.runs}) if out.is_dir() else 0
+    if already:
+        print(f"  {already} of {len(found.runs)} runs finished before: not run again")
     try:
-        rows = run_campaign(
-            found,
-            out,
-            workers=args.workers,
-            keep=args.keep,
-            executor=args.executor,
-            address=args.address,
-            on_progress=_show,
-        )
+        with CampaignProgress(len(found.runs), already) as show:
+            rows = run_campaign(
+                found,
+                out,
+                workers=args.workers,
+                keep=args.keep,
+                executor=args.executor,
+                address=args.address,
+                on_progress=show,
+            )
     except KeyboardInterrupt:
         print(f"\ncanloop campaign: stopped; {out} holds the finished runs (rerun to go on)",
               file=sys.stderr)  # fmt: skip
@@ -72,11 +77,3 @@ def campaign(args: argparse.Namespace) -> int:
     print(f"{passed} of {len(rows)} runs passed; {out / 'campaign.md'}, {out / 'results.csv'}, "
           f"{out / 'results.parquet'}")  # fmt: skip
     return 0 if passed == len(rows) == len(found.runs) else 1
-
-
-def _show(progress: Progress) -> None:
-    row = progress.row
-    verdict = "pass" if row["passed"] else f"FAIL {row['error'] or row['failed_criteria']}"
-    eta = f", about {progress.eta_s / 60:.1f} min left" if progress.eta_s is not None else ""
-    print(f"  [{progress.done}/{progress.total}] {row['key']} {verdict} "
-          f"({row['wall_s']:.1f} s{eta})", flush=True)  # fmt: skip
