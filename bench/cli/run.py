@@ -116,6 +116,9 @@ SCENARIO_OPTIONS = {
     "controller": "urban: eco (the eco-ACC MPC, default) or baseline (the IDM ACC)",
     "signals": "urban: plan (default) | events:FILE (ATSPM hi-res log) | events:sample",
     "param": "catalogue cases: NAME=VALUE, a parameter the case declares (repeatable)",
+    "lead-speed": "catchup: the front vehicle's speed, m/s (default 20)",
+    "gap": "catchup: the initial gap, m (default 220)",
+    "desired-speed": "catchup: the set speed, m/s (default 25)",
 }
 REPEATABLE = {"param"}  # given as ";"-joined NAME=VALUE to the scenario
 
@@ -127,7 +130,7 @@ def add_scenario_options(parser: argparse.ArgumentParser) -> None:
 
 
 def scenario_values(args: argparse.Namespace) -> dict[str, str | None]:
-    values = {name: getattr(args, name, None) for name in SCENARIO_OPTIONS}
+    values = {name: getattr(args, name.replace("-", "_"), None) for name in SCENARIO_OPTIONS}
     for name in REPEATABLE:
         if values[name] is not None:
             values[name] = ";".join(values[name])  # type: ignore[arg-type]

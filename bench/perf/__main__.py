@@ -14,6 +14,7 @@ from pathlib import Path
 from bench.perf import (
     bus_suite,
     busload_suite,
+    campaign_suite,
     com_suite,
     diag_suite,
     kernel_can_suite,
@@ -28,6 +29,7 @@ from bench.perf.report import format_table, write_json
 SUITES = {
     "bus": bus_suite,
     "busload": busload_suite,
+    "campaign": campaign_suite,
     "com": com_suite,
     "diag": diag_suite,
     "kcan": kernel_can_suite,

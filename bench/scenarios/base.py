@@ -10,6 +10,7 @@ turns the trace (and the nodes' stats files) into numbers, ``criteria`` judges t
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -45,7 +46,7 @@ class ScenarioOption:
             )
         try:
             self.check(value)
-        except ValueError as exc:
+        except (ValueError, argparse.ArgumentTypeError) as exc:  # canloop.argtypes' checks
             message = str(exc)
             if not message.startswith(f"--{self.name}"):
                 message = f"--{self.name} {value!r}: {message}"

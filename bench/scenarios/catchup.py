@@ -16,6 +16,7 @@ from bench.analysis.report import following_report
 from bench.analysis.signals import decode_messages
 from bench.scenarios.base import RunContext, Scenario, ScenarioOption
 from bench.scenarios.processes import ProcessSpec
+from canloop.argtypes import non_negative_float, positive_float
 from ecu_firmware.mab.longitudinal import LongConfig
 
 EGO_SPEED = 15.0
@@ -135,5 +136,33 @@ CATCHUP = Scenario(
     criteria=criteria,
     metrics=metrics,
     report=report,
-    options=(ScenarioOption("seed", "ENV", "--seed", str(SEED), "radar noise seed", check=int),),
+    # What a sweep varies (issue 17's 200-run campaign): every metric and criterion comes
+    # from the trace, so none of them assumes the defaults.
+    options=(
+        ScenarioOption("seed", "ENV", "--seed", str(SEED), "radar noise seed", check=int),
+        ScenarioOption(
+            "lead-speed",
+            "ENV",
+            "--lead-speed",
+            str(LEAD_SPEED),
+            "front vehicle's constant speed, m/s",
+            check=non_negative_float,
+        ),
+        ScenarioOption(
+            "gap",
+            "ENV",
+            "--initial-gap",
+            str(INITIAL_GAP),
+            "initial gap to the front vehicle, m",
+            check=positive_float,
+        ),
+        ScenarioOption(
+            "desired-speed",
+            "EPC",
+            "--desired-speed",
+            str(DESIRED_SPEED),
+            "the driver's set speed, m/s",
+            check=positive_float,
+        ),
+    ),
 )

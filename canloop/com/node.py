@@ -64,6 +64,8 @@ class Application(Protocol):
 
     def step(self, now: float, rx: Receiver) -> Outputs: ...
 
+    # Optional: ``close()``, called once when the node's loop ends (Node._finish).
+
 
 FrameListener = Callable[[MessageSpec, Snapshot], None]
 
@@ -349,6 +351,11 @@ class Node:
         return getattr(self.diagnostics, "stats", None) if self.diagnostics else None
 
     def _finish(self) -> None:
+        # An application with work of its own (the MAB's MPC thread) ends it here, once:
+        # after the last step, before anyone asks for its stats.
+        close = getattr(self.app, "close", None)
+        if callable(close):
+            close()
         self.state = NodeState.STOPPING
         if self.heartbeat is not None:
             self.tx.update(self.heartbeat.name, {"NodeState": int(NodeState.STOPPING)})

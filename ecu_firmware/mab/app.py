@@ -219,10 +219,14 @@ class MabApp:
         self.solve_preempted.append(_involuntary_switches() != switches)
         return replace(result, solve_time=elapsed)
 
+    def close(self) -> None:
+        """The node's loop has ended (Node._finish): a solve still running ends first, then
+        the MPC's thread."""
+        self.mpc_task.wait(timeout=1.0)
+        self.mpc_task.close()
+
     def stats(self) -> dict[str, object]:
         """MPC solve CPU time over the run (ms), for the bench summary."""
-        self.mpc_task.wait(timeout=1.0)  # a solve still running at the stop ends first
-        self.mpc_task.close()
         implausible = {
             "implausible": self.supervisor.stats(),
             "mpc_task": {**self.mpc_task.stats(), "hung_fallbacks": self.hung_fallbacks},
