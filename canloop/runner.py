@@ -71,8 +71,8 @@ def run_node(node_name: str, app_factory: AppFactory, args: argparse.Namespace) 
     """Run one node until it is stopped (SIGINT/SIGTERM, bench stop, or ``--duration``).
 
     Co-scheduled (its bus's hub in this process, :mod:`canloop.embedded.in_process`), the
-    node is one greenlet of the bench's process: the process, its logging, its signals and
-    its garbage collector are the bench's, so none of them is set up here.
+    node is one greenlet of the bench's process: the process, its logging and its signals
+    are the bench's, so none of them is set up here.
     """
     co_scheduled = _co_scheduled(args.bus)
     if not co_scheduled:
@@ -145,7 +145,7 @@ def run_node(node_name: str, app_factory: AppFactory, args: argparse.Namespace) 
         if not co_scheduled:
             signal.signal(signal.SIGTERM, node.request_stop)
             signal.signal(signal.SIGINT, node.request_stop)
-            _freeze_what_lives_for_the_run()
+        _freeze_what_lives_for_the_run()
         run_profiled(node_name, lambda: node.run(args.duration))
         if args.stats_out is not None:
             stats = node.stats()
@@ -177,7 +177,8 @@ def _freeze_what_lives_for_the_run() -> None:
     # scans only what the loop allocates. Unfrozen, one such pass cost the MAB 40 ms
     # of CPU in one 20 ms step (a deadline miss that was neither the controller's nor
     # the OS's); openpilot keeps the collector off its control loops for the same reason.
-    # (Not co-scheduled: frozen objects are never collected, and the bench's process
-    # may hold many runs, e.g. a Ray worker's.)
+    # Co-scheduled too: there the collector would scan every node's objects at once. (What
+    # is frozen is never collected: a process that runs many co-scheduled runs keeps their
+    # cyclic garbage. A campaign's run is a process of its own.)
     gc.collect()
     gc.freeze()
