@@ -16,6 +16,7 @@ from bench.cli import (
     diag,
     hub,
     keys,
+    planner,
     process_replay,
     record,
     replay,
@@ -46,6 +47,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         diag,
         hub,
         keys,
+        planner,
     ):
         module.add_parser(sub)
     args = parser.parse_args(argv)
