@@ -7,6 +7,7 @@ folder; nothing from an earlier run is touched.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -259,23 +260,12 @@ def run_bench(
     if virtual:
         check_virtual_time(spec, wait_for)
         spec = spec.with_options(clock="virtual")
-    if not co_scheduled:
-        return _run_bench(
-            processes=processes,
-            spec=spec,
-            matrix=matrix,
-            timing=timing,
-            run_dir=run_dir,
-            trace_name=trace_name,
-            wait_for=wait_for,
-            progress=progress,
-            progress_every=progress_every,
-            virtual=virtual,
-            finish_when=finish_when,
-            scheduler=None,
-        )
-    check_co_scheduled(processes, str(matrix.path))
-    with co_scheduled_bus(spec.channel, int(spec.options.get("bitrate", 0))) as scheduler:
+    with contextlib.ExitStack() as stack:
+        scheduler: CoScheduler | None = None
+        if co_scheduled:
+            check_co_scheduled(processes, str(matrix.path))
+            bitrate = int(spec.options.get("bitrate", 0))
+            scheduler = stack.enter_context(co_scheduled_bus(spec.channel, bitrate))
         return _run_bench(
             processes=processes,
             spec=spec,
