@@ -9,10 +9,12 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
 
+import psutil
 import pyarrow.parquet as pq
 import pytest
 from hypothesis import given, settings
@@ -306,3 +308,40 @@ def test_the_progress_bar_counts_runs_failures_and_the_ones_done_before(
                      "  [4/5] b2 FAIL no collision (3.5 s, about 0.5 min left)"]  # fmt: skip
     drawn = bar.getvalue().split("\r")[-1]
     assert "4/5" in drawn and "failed=1" in drawn, drawn
+
+
+@pytest.mark.slow
+def test_a_ray_worker_that_dies_loses_only_its_own_run(tmp_path: Path) -> None:
+    """Two runs as Ray tasks; the worker of the first is killed (SIGKILL) while its run is
+    going. Its run has no row, and its `canloop run` does not go on alone; the other run
+    finishes; a rerun runs only the lost one."""
+    campaign = load(_campaign_file(tmp_path))
+    first, second = campaign.runs
+    out = tmp_path / "out"
+    done: dict[str, Any] = {}
+    runner = threading.Thread(
+        target=lambda: done.update(rows=run_campaign(campaign, out, workers=2, executor="ray"))
+    )
+    runner.start()
+    marker = f"runs/{first.key}/run"
+    victim: psutil.Process | None = None
+    deadline = time.monotonic() + 120
+    while victim is None and time.monotonic() < deadline and runner.is_alive():
+        for proc in psutil.process_iter(["cmdline"]):
+            if any(marker in part for part in proc.info["cmdline"] or ()):
+                victim = proc
+                break
+        time.sleep(0.05)  # polling for a process to appear: its presence decides
+    assert victim is not None, "the first run's process never showed up"
+    worker = victim.parent()
+    assert worker is not None
+    worker.kill()  # the Ray worker: its task dies mid-run
+    victim.wait(5)  # and the run with it (SIGTERM from the kernel as its parent died)
+    runner.join(300)
+    assert not runner.is_alive()
+    assert [r["key"] for r in done["rows"]] == [second.key]
+    assert not (out / "runs" / first.key / "row.json").exists()
+    assert not (out / marker / "summary.json").exists()  # it did not finish alone meanwhile
+    again = run_campaign(campaign, out, workers=2, executor="local")
+    assert [r["key"] for r in again] == [first.key, second.key]
+    assert all(not r["error"] for r in again), again

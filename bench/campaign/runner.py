@@ -38,6 +38,7 @@ from typing import Any
 from bench.campaign.spec import Campaign, RunSpec
 from bench.campaign.tables import write_tables
 from bench.trace.reading import read_trace
+from canloop.lifeline import child_environment
 
 KEEP = ("failing", "all")
 EXECUTORS = ("ray", "local")
@@ -172,8 +173,15 @@ def run_one(run: RunSpec, out: Path, *, keep: str, timeout: float) -> dict[str, 
     started = time.monotonic()
     with (folder / "output.txt").open("wb") as output:
         try:
+            # child_environment: the run dies with this worker (a Ray worker that dies must
+            # not leave its run going on alone, holding a core and writing its folder).
             proc = subprocess.run(
-                argv, check=False, stdout=output, stderr=subprocess.STDOUT, timeout=timeout
+                argv,
+                check=False,
+                stdout=output,
+                stderr=subprocess.STDOUT,
+                timeout=timeout,
+                env=child_environment(),
             )
             returncode: int | None = proc.returncode
             error = None if returncode in (0, 1) else f"canloop run exited with {returncode}"

@@ -35,6 +35,7 @@ from canloop.com.matrix import Matrix, MatrixError
 from canloop.com.rx import Receiver
 from canloop.diag.readout import format_readout
 from canloop.faults import FaultPlan
+from canloop.lifeline import die_with_parent
 
 DEMO_SCENARIO = "catchup"
 TRACE_FORMATS = ("log", "asc", "blf", "mcap")  # python-can's writers, and canloop's MCAP
@@ -165,6 +166,7 @@ def prepare_out(out: Path | None, name: str) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
+    die_with_parent()  # started by a campaign's worker: not a moment longer than it
     try:
         scenario = SCENARIOS[args.scenario].configure(scenario_values(args))
         matrix = Matrix.load(args.dbc)
