@@ -42,6 +42,7 @@ class Grid:
 
 
 GRID = Grid()
+Table = NDArray[np.float32]  # costs, exact times, moves: (speed, bin) or (v0, v1)
 
 
 @dataclass(frozen=True)
@@ -71,8 +72,10 @@ def plan(request: PlanRequest, grid: Grid = GRID) -> Plan:
 
     # Each cell keeps its best label's cost and its exact arrival time (within the bin):
     # moves add their exact duration, so no rounding error builds up along the route.
-    cost = np.full((speeds.size, bins), np.inf)
-    exact = np.zeros((speeds.size, bins))
+    # float32: half the memory traffic of the moves; a cost of ~1 MJ keeps 0.1 J, an
+    # arrival time of 600 s keeps 0.1 ms.
+    cost: Table = np.full((speeds.size, bins), np.inf, dtype=np.float32)
+    exact: Table = np.zeros((speeds.size, bins), dtype=np.float32)
     v_start = int(np.argmin(np.abs(speeds - request.state.speed)))
     cost[v_start, 0] = 0.0
     steps: list[_Step] = []
@@ -81,8 +84,11 @@ def plan(request: PlanRequest, grid: Grid = GRID) -> Plan:
         grade = request.route.grade_at(0.5 * (stations[k] + stations[k + 1]))
         limit = request.route.limit_at(float(stations[k + 1]))
         energy = step_energy(vehicle, speeds[:, None], speeds[None, :], ds, grade)
-        duration = step_time(speeds[:, None], speeds[None, :], ds)
-        move = energy + weight * np.where(np.isfinite(duration), duration, 0.0)
+        seconds = step_time(speeds[:, None], speeds[None, :], ds)
+        move: Table = (energy + weight * np.where(np.isfinite(seconds), seconds, 0.0)).astype(
+            np.float32
+        )
+        duration: Table = seconds.astype(np.float32)
         step = _Step(
             np.full(cost.shape, -1, dtype=np.int16), np.zeros(cost.shape, dtype=np.int32), None
         )
@@ -124,14 +130,14 @@ class _Step:
 
 
 def _move(  # noqa: PLR0917 (the move's arrays, all needed)
-    cost: NDArray[np.float64],
-    exact: NDArray[np.float64],
-    move: NDArray[np.float64],
-    duration: NDArray[np.float64],
+    cost: Table,
+    exact: Table,
+    move: Table,
+    duration: Table,
     allowed: NDArray[np.bool_],
     grid: Grid,
     step: _Step,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+) -> tuple[Table, Table]:
     """One station ahead: every (v0 -> v1) move from every reached cell, into the bin of its
     exact arrival time, keeping each target cell's cheapest label. All moves at once, over
     the bins that hold labels only."""
@@ -152,7 +158,7 @@ def _move(  # noqa: PLR0917 (the move's arrays, all needed)
         return new_cost, new_exact
     arrival = src_exact[pl] + duration[live[pl], to[pa]][:, None]  # (P, W)
     value = src_cost[pl] + move[live[pl], to[pa]][:, None]
-    target = np.rint(arrival / grid.time_step).astype(np.int64)
+    target = np.rint(arrival * np.float32(1.0 / grid.time_step)).astype(np.int32)
     ok = np.isfinite(value) & (target < bins)
     # A label's arrival grows with its bin and two labels more than one bin apart never
     # share a target bin: collisions within a pair are between neighbours only.
@@ -166,7 +172,7 @@ def _move(  # noqa: PLR0917 (the move's arrays, all needed)
     t = target[p, w]
     cell = to[pa[p]] * bins + t  # the target cell, flat over (speed, bin)
     val = value[p, w]
-    best = np.full(cost.size, np.inf)
+    best = np.full(cost.size, np.inf, dtype=np.float32)
     np.minimum.at(best, cell, val)
     won = val == best[cell]  # ties: the last of them writes, any is the optimum
     cell, p, w, t = cell[won], p[won], w[won], t[won]
@@ -189,12 +195,12 @@ def _stop_lines(signals: tuple[Signal, ...], stations: NDArray[np.float64]) -> d
 
 
 def _at_the_line(
-    cost: NDArray[np.float64],
-    exact: NDArray[np.float64],
+    cost: Table,
+    exact: Table,
     signal: Signal,
     time_step: float,
     per_second: float,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
+) -> tuple[Table, Table, NDArray[np.bool_]]:
     """At a stop line: standing still costs ``per_second``; the car may be at the line
     moving, or leave it, only in a green. Returns the costs, the exact times and the bins
     where standing was cheaper than arriving."""

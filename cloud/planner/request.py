@@ -87,7 +87,7 @@ class Signal:
             return max([self.greens[0][0], *gaps])
         return self.cycle - self.green
 
-    def green_array(self, times: NDArray[np.float64]) -> NDArray[np.bool_]:
+    def green_array(self, times: NDArray[np.floating[Any]]) -> NDArray[np.bool_]:
         """:meth:`green_at` of every element of ``times``."""
         if self.greens:
             green = np.zeros(times.shape, dtype=bool)
