@@ -12,13 +12,18 @@ from __future__ import annotations
 import json
 import math
 import threading
+import time
 import uuid
 from pathlib import Path
 
 import can
 import pytest
 
+from bench.harness.run import run_bench
+from bench.harness.sequencer import Timing
+from bench.scenarios.processes import RESTBUS, ProcessSpec
 from canloop.clock import VirtualClock
+from canloop.com.matrix import Matrix
 from canloop.embedded.in_process import co_scheduled
 from canloop.embedded.interface import EmbeddedBus, VirtualTimeStallError
 from tests.nodes import run_cli
@@ -220,3 +225,29 @@ def test_co_scheduled_wants_virtual_time(tmp_path: Path) -> None:
     result = run_cli("run", "catchup", "--exec", "co-scheduled", "--out", str(tmp_path / "r"))
     assert result.returncode == 2
     assert "virtual time only" in result.stderr
+
+
+def test_a_node_that_dies_before_joining_is_named_at_once(tmp_path: Path) -> None:
+    """Co-scheduled, virtual time would stand at 0 for ever (the cast never complete): the
+    bench says so at once, and which node ended, instead of waiting out a stall timeout."""
+    processes = (
+        ProcessSpec("PLANT", RESTBUS, ("PLANT",)),
+        ProcessSpec("MAB", RESTBUS, ("NO_SUCH_NODE",)),  # exits with 2: not in the DBC
+    )
+    started = time.monotonic()
+    result = run_bench(
+        processes,
+        bus_spec=f"canloop:{_name()}",
+        matrix=Matrix.load(),
+        timing=Timing(run_time=5.0, startup_timeout=60.0),
+        run_dir=tmp_path,
+        clock="virtual",
+        execution="co-scheduled",
+    )
+    assert time.monotonic() - started < 30.0
+    assert not result.ok
+    assert result.aborted is not None
+    assert "waiting for participants: 2 of 3 joined" in result.aborted, result.aborted
+    assert "crashed: node MAB exited with code 2" in result.aborted, result.aborted
+    assert result.nodes["MAB"]["exit_code"] == 2
+    assert result.nodes["PLANT"]["exit_code"] == -9  # ended by the bench: it waited for ever

@@ -203,8 +203,9 @@ def test_a_real_failing_scenario_keeps_trace_summary_and_report(
     assert "MAB_LongCmd" in report and "bus load" in report
 
 
+@pytest.mark.parametrize("execution", ["process", "co-scheduled"])
 def test_scenarios_run_in_virtual_time_with_the_clock_option(
-    pytester: pytest.Pytester, pytestconfig: pytest.Config
+    pytester: pytest.Pytester, pytestconfig: pytest.Config, execution: str
 ) -> None:
     pytester.makepyfile(
         """
@@ -213,6 +214,7 @@ def test_scenarios_run_in_virtual_time_with_the_clock_option(
         from bench.scenarios.base import Scenario
         from bench.trace import checks
 
+        EXECUTION = "EXECUTION"
         RESTBUS = Scenario(
             name="restbus",
             description="every node as a restbus simulation",
@@ -225,15 +227,18 @@ def test_scenarios_run_in_virtual_time_with_the_clock_option(
             run = canloop_scenario(RESTBUS)
             assert run.result.ok, run.result.summary()
             assert run.result.clock == "virtual"
+            assert run.result.execution == EXECUTION
             assert run.run_trace.duration == pytest.approx(20.0, abs=0.2)
             # Exact in virtual time: the DBC's 10 ms to well inside a microsecond.
             check = checks.period_checks(run.run_trace, "PLANT_VehicleState", cycle=0.01)
             check.assert_ok()
             mean = next(r for r in check if r.check == "mean period")
             assert abs(mean.measured - 10.0) < 1e-3, mean.message  # ms
-        """
+        """.replace('"EXECUTION"', repr(execution))
     )
-    result = pytester.runpytest(*_plugin(pytestconfig), "--canloop-clock", "virtual")
+    result = pytester.runpytest(
+        *_plugin(pytestconfig), "--canloop-clock", "virtual", "--canloop-exec", execution
+    )
     result.assert_outcomes(passed=1)
 
 

@@ -1,8 +1,8 @@
 """Co-scheduled runs: every node of the bench in the bench's own process, as a greenlet.
 
 ``canloop run SCENARIO --exec co-scheduled`` (virtual time only). The node is started as
-``python -m MODULE ARGS`` would start it — the same module's ``__main__``, run by
-:mod:`runpy` with the same arguments — but inside a greenlet of this process, on a bus that
+``python -m MODULE ARGS`` would start it — the same module's ``__main__``, run with the
+same arguments (:func:`run_as_main`) — but inside a greenlet of this process, on a bus that
 :mod:`canloop.embedded.in_process` connects to the hub's lockstep by function call. The
 :class:`CoScheduledSupervisor` keeps the :class:`~bench.harness.supervisor.Supervisor`'s
 bookkeeping (records, exit codes, heartbeat events, stats files, summary.json) with a
@@ -21,12 +21,14 @@ What differs from process mode, on purpose:
 
 from __future__ import annotations
 
+import builtins
+import importlib.util
 import logging
 import os
-import runpy
 import sys
 import time
 import traceback
+from pathlib import Path
 from typing import IO, Any
 
 import greenlet
@@ -87,7 +89,7 @@ class NodeGreenlet:
     def _main(self) -> None:
         sys.argv = [self.module, *self.args]  # read by the node's argument parser at once
         try:
-            runpy.run_module(self.module, run_name="__main__", alter_sys=False)
+            run_as_main(self.module)
             code = 0
         except SystemExit as exc:
             code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
@@ -119,6 +121,23 @@ class NodeGreenlet:
             self.scheduler.kill(self.glet)
         if self.returncode is None:
             self.returncode = KILLED
+
+
+def run_as_main(module: str) -> None:
+    """What ``python -m module`` runs, run here: the module's (or its package's
+    ``__main__``'s) source, compiled from its file, as ``__main__``. From the file rather
+    than through :mod:`runpy`'s loader: under pytest the loader of a plugin's package is
+    pytest's assertion-rewriting hook, which cannot hand runpy the code."""
+    spec = importlib.util.find_spec(module)
+    if spec is not None and spec.submodule_search_locations is not None:
+        spec = importlib.util.find_spec(f"{module}.__main__")
+    if spec is None or spec.origin is None:
+        raise ModuleNotFoundError(f"no module named {module!r} to run")
+    path = Path(spec.origin)
+    code = compile(path.read_text(), str(path), "exec")
+    namespace = {"__name__": "__main__", "__file__": str(path), "__spec__": spec,
+                 "__package__": spec.parent, "__builtins__": builtins}  # fmt: skip
+    exec(code, namespace)
 
 
 class NodeLogRouter(logging.Handler):
@@ -165,6 +184,12 @@ class CoScheduledSupervisor(Supervisor):
 
     def _plan_node_faults(self, spec: ProcessSpec) -> None:
         """None to plan: :func:`check_co_scheduled` refused them before the run."""
+
+    def crashed(self) -> str | None:
+        """As a process supervisor's, with the exits noticed now: a node greenlet that
+        ended before it joined leaves virtual time at 0, where no bench tick notices it."""
+        self.notice_exits(self.elapsed(), self.sim_time)
+        return super().crashed()
 
     def stop(self, grace: float = 5.0) -> None:
         """Let the nodes run on until they have stopped by themselves (the bench's STOP) or

@@ -207,6 +207,24 @@ class Supervisor:
         wall = self.elapsed()
         sim = now - run_started if now is not None and run_started is not None else None
         self.sim_time = sim
+        self.notice_exits(wall, sim)
+        for name in self.processes:
+            record = self.records[name]
+            ok = heartbeats_valid.get(name, False)
+            if ok != record.heartbeat_ok:
+                record.heartbeat_ok = ok
+                record.event(wall, "heartbeat ok" if ok else "heartbeat lost", sim)
+                self._follow_up(record, ok, sim)
+                if not ok and record.exit_code is None:
+                    when = f"t={wall:.3f} s" + (
+                        f" (scenario {sim:.3f} s)" if sim is not None else ""
+                    )
+                    log.error("node %s: heartbeat lost at %s", name, when)
+        if sim is not None:
+            self._inject_due(sim)
+
+    def notice_exits(self, wall: float, sim: float | None) -> None:
+        """Record the exit of every node that has exited since the last look."""
         for name, proc in self.processes.items():
             record = self.records[name]
             code = proc.poll()
@@ -220,18 +238,6 @@ class Supervisor:
                     code,
                     wall,
                 )
-            ok = heartbeats_valid.get(name, False)
-            if ok != record.heartbeat_ok:
-                record.heartbeat_ok = ok
-                record.event(wall, "heartbeat ok" if ok else "heartbeat lost", sim)
-                self._follow_up(record, ok, sim)
-                if not ok and record.exit_code is None:
-                    when = f"t={wall:.3f} s" + (
-                        f" (scenario {sim:.3f} s)" if sim is not None else ""
-                    )
-                    log.error("node %s: heartbeat lost at %s", name, when)
-        if sim is not None:
-            self._inject_due(sim)
 
     def _follow_up(self, record: NodeRecord, ok: bool, sim: float | None) -> None:
         if sim is None:

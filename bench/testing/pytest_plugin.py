@@ -52,6 +52,7 @@ import can
 import pytest
 from udsoncan.client import Client
 
+from bench.harness.co_scheduled import EXECUTIONS
 from bench.harness.run import RunResult, new_run_dir, run_bench
 from bench.harness.sequencer import Timing
 from bench.harness.supervisor import end_process
@@ -99,6 +100,13 @@ def pytest_addoption(parser: pytest.Parser) -> None:
         choices=("real", "virtual"),
         help="clock of canloop_scenario runs: virtual = lockstep on the embedded bus, "
         "deterministic and faster than real time (default real)",
+    )
+    group.addoption(
+        "--canloop-exec",
+        default="process",
+        choices=EXECUTIONS,
+        help="how canloop_scenario runs its nodes: co-scheduled (virtual time only) runs them "
+        "all in the test's process, the same trace; default process",
     )
     group.addoption(
         "--canloop-dbc", default=None, metavar="FILE", help="communication matrix for fixtures"
@@ -186,11 +194,13 @@ def run_scenario(
     without: Sequence[str] = (),
     wait: float = 30.0,
     clock: str = "real",
+    execution: str = "process",
 ) -> ScenarioRun:
     """Run ``scenario`` into a new folder under ``base`` (what ``canloop_scenario`` calls).
 
     ``without``: nodes not started, that must be on the bus already (real ECUs);
-    ``duration``: seconds in RUN (default the scenario's); ``wait``: seconds for heartbeats.
+    ``duration``: seconds in RUN (default the scenario's); ``wait``: seconds for heartbeats;
+    ``execution="co-scheduled"`` (virtual time): every node in the test's own process.
     """
     if isinstance(scenario, str):
         try:
@@ -209,6 +219,7 @@ def run_scenario(
         wait_for=tuple(without),
         clock=clock,
         finish_when=scenario.finish_when,  # e.g. urban: RUN ends at the end of the route
+        execution=execution,
     )
     return ScenarioRun(scenario, result, bus_spec, matrix)
 
@@ -237,6 +248,7 @@ def canloop_scenario(
         without: Sequence[str] = (),
         wait: float = 30.0,
         clock: str | None = None,
+        execution: str | None = None,
     ) -> ScenarioRun:
         found = run_scenario(
             scenario,
@@ -247,6 +259,7 @@ def canloop_scenario(
             without=without,
             wait=wait,
             clock=clock or request.config.getoption("canloop_clock"),
+            execution=execution or request.config.getoption("canloop_exec"),
         )
         runs.append(found)
         return found
