@@ -94,7 +94,8 @@ from canloop.com.tx import TxState
 
 
 def fake_run_bench(
-    processes, *, bus_spec, matrix, timing, run_dir, wait_for=(), clock="real", finish_when=None
+    processes, *, bus_spec, matrix, timing, run_dir, wait_for=(), clock="real", finish_when=None,
+    execution="process",
 ):
     # 1 s of PLANT_VehicleState at 10 ms instead of processes: the plugin's logic only.
     trace = run_dir / "trace.log"
