@@ -199,6 +199,7 @@ FLOOD_FRAMES = 1000
 FLOOD = ("-g", "1", "-D", "r", "-n", str(FLOOD_FRAMES))  # 1 ms apart, random data
 # Beyond the player's own lateness. Measured in the guest (one CPU, syscalls ~100x dearer
 # than on the host), host quiet: p99 8.3 ms, max 11.5 ms, see the note.
+RX_DROP_SHARE = 0.05  # of a flood, what a busy receiver's socket may drop (see the test)
 REPLAY_P99_MS = 20.0
 REPLAY_MAX_MS = 100.0
 
@@ -240,7 +241,12 @@ def test_forged_commands_from_cansend_and_a_cangen_flood_leave_the_plant_coastin
     # has no CRC or MAC, would be obeyed — the bench's own control is not protected.)
     sent = FORGED + FLOOD_FRAMES  # cansend's, and cangen's on the command's ID
     assert {m.arbitration_id for m in attack} == {command.frame_id}
-    assert stats["rx"]["accepted"] == 0 and rejected == sent
+    assert stats["rx"]["accepted"] == 0
+    # What the PLANT's socket could not queue the kernel drops before the PLANT sees it (a
+    # CAN controller's RX overrun): on the guest's one CPU the two floods and cansend outrun
+    # it at times (a fresh-clone run counted 1182 of 1200). None may be accepted; at most
+    # RX_DROP_SHARE of them may be lost on the way.
+    assert sent * (1.0 - RX_DROP_SHARE) <= rejected <= sent, (rejected, sent)
     speeds = [
         m
         for m in read_trace(dumped)
