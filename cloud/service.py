@@ -1,7 +1,12 @@
 """The planner as a network service: HTTP/JSON, served with aiohttp.
 
-    canloop planner serve --port 8400          # POST /plan, GET /health
+    canloop planner serve --port 8400 --key-file plan.key   # POST /plan, GET /health
     curl -d @request.json http://127.0.0.1:8400/plan
+
+Authenticity: with a key (``--key-file``, hex), every 200 reply carries
+``X-Plan-Signature``, the hex HMAC-SHA256 of its body under that key, which the EPC shares
+and checks; a planner is an attack surface too. Without a key replies go unsigned (the EPC
+refuses them).
 
 Why aiohttp: a well-kept asyncio HTTP server and client in one library (the EPC's client
 side uses the same), with no framework around it; the planner is one route. A plan is
@@ -17,10 +22,15 @@ request: anything else is a 500 with its message, and the service goes on.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import hashlib
+import hmac
 import json
 import logging
+import signal
+import socket
 import time
+from pathlib import Path
 from typing import Any
 
 from aiohttp import web
@@ -33,6 +43,8 @@ log = logging.getLogger("cloud.planner")
 PLANNER_VERSION = "dp-1"
 VALIDITY_S = 30.0  # how long a plan stands before the EPC must have a new one
 MAX_BODY = 1 << 20  # bytes: a corridor's request is a few kB
+SIGNATURE_HEADER = "X-Plan-Signature"
+KEY = web.AppKey("key", bytes)
 
 
 def answer(raw: Any) -> dict[str, Any]:
@@ -83,7 +95,12 @@ async def _plan(http: web.Request) -> web.Response:
         log.exception("planner: request failed")
         return _error(500, f"{type(exc).__name__}: {exc}")
     log.info("plan %s in %.3f s", body["plan_id"], body["computed_in_s"])
-    return web.json_response(body)
+    data = json.dumps(body).encode()
+    headers = {}
+    key = http.app[KEY]
+    if key:
+        headers[SIGNATURE_HEADER] = hmac.new(key, data, hashlib.sha256).hexdigest()
+    return web.Response(body=data, content_type="application/json", headers=headers)
 
 
 async def _health(_http: web.Request) -> web.Response:
@@ -94,13 +111,51 @@ def _error(status: int, message: str) -> web.Response:
     return web.json_response({"error": message}, status=status)
 
 
-def application() -> web.Application:
+def application(key: bytes = b"") -> web.Application:
     app = web.Application(client_max_size=MAX_BODY)
+    app[KEY] = key
     app.router.add_post("/plan", _plan)
     app.router.add_get("/health", _health)
     return app
 
 
-def serve(host: str, port: int) -> None:
+def read_key(path: Path) -> bytes:
+    """The hex key on the file's first line (ValueError naming the file when it is not)."""
+    try:
+        return bytes.fromhex(path.read_text().strip())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: want a hex key ({exc})") from None
+
+
+def serve(host: str, port: int, *, key: bytes = b"", ready_file: Path | None = None) -> None:
     """Run the service until interrupted (Ctrl-C / SIGTERM)."""
-    web.run_app(application(), host=host, port=port, print=None, access_log=None)
+    asyncio.run(serve_app(application(key), host, port, ready_file))
+
+
+async def serve_app(
+    app: web.Application, host: str, port: int, ready_file: Path | None = None
+) -> None:
+    """Serve ``app`` on ``host:port`` (0: any free port) until SIGINT or SIGTERM; once it
+    listens, its URL is written to ``ready_file`` (atomically: whoever waits for the file
+    reads a whole line)."""
+    runner = web.AppRunner(app, access_log=None)
+    await runner.setup()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind((host, port))
+    site = web.SockSite(runner, sock)
+    await site.start()
+    url = f"http://{host}:{sock.getsockname()[1]}"
+    if ready_file is not None:
+        partial = ready_file.with_name(ready_file.name + ".partial")
+        partial.write_text(url + "\n")
+        partial.replace(ready_file)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, stop.set)
+    try:
+        await stop.wait()
+    finally:
+        await runner.cleanup()

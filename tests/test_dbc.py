@@ -26,7 +26,18 @@ BINDING = {
         10,
         {"VehicleSpeed", "LongAccel", "WheelForce", "Counter", "CRC"},
     ),
-    "PLANT_Pose": ("PLANT", {"ENV"}, 10, {"Station", "LateralOffset", "Heading", "YawRate"}),
+    "PLANT_Pose": (
+        "PLANT",
+        {"ENV", "EPC"},
+        10,
+        {"Station", "LateralOffset", "Heading", "YawRate"},
+    ),
+    "EPC_CloudPlan": (
+        "EPC",
+        {"MAB"},
+        100,
+        {"PlanSpeed", "Behind", "PlanAge", "Valid", "State", "PlanId", "Counter", "CRC"},
+    ),
     "PLANT_Energy": ("PLANT", {"BENCH"}, 100, {"TractionEnergy", "BrakeEnergy", "BatteryEnergy"}),
     "ENV_RadarObject": (
         "ENV",
@@ -108,6 +119,7 @@ def test_safety_messages_carry_counter_and_crc(matrix: Matrix) -> None:
         "MAB_SteerCmd",
         "PLANT_VehicleState",
         "EPC_Lead",
+        "EPC_CloudPlan",
         "ENV_DriverInput",
     ):
         spec = matrix.get(name)
@@ -134,6 +146,7 @@ def test_radar_has_at_least_four_objects_and_no_target_is_150m(matrix: Matrix) -
         ("BENCH_Control", "ScenarioState", {"init", "run", "stop"}),
         ("ENV_SPaT", "SignalState", {"red", "yellow", "green", "dark"}),
         ("EPC_Lead", "Source", {"none", "radar", "v2v", "fused"}),
+        ("EPC_CloudPlan", "State", {"off", "waiting", "tracking", "stale", "rejected", "done"}),
         ("MAB_Heartbeat", "NodeState", {"init", "running", "degraded", "stopping", "fault"}),
         ("MAB_MpcStatus", "SolverStatus", {"ok", "infeasible"}),
     ],

@@ -24,7 +24,13 @@ import pytest
 
 from bench.analysis.comparison import compare, markdown, row_from_summary
 from bench.analysis.metrics import d_min
-from bench.analysis.urban_metrics import count_stops, crossing_time, urban_metrics
+from bench.analysis.urban_metrics import (
+    EMERGENCY_HOLD,
+    count_stops,
+    crossing_time,
+    cut_ins,
+    urban_metrics,
+)
 from bench.harness.sequencer import ENDED_BY_CONDITION, ENDED_BY_TIME, ScenarioSequencer, Timing
 from bench.scenarios import SCENARIOS
 from bench.scenarios.base import ScenarioOptionError
@@ -360,6 +366,20 @@ def test_metrics_of_a_synthetic_drive(matrix: Matrix) -> None:
     assert m["routine_brake_energy_share"] == pytest.approx(0.2 / traction, rel=0.05)
     assert not m["collision"] and not m["red_light_violation"]
     assert m["worst_rate_error"] < 0.01
+
+
+def test_a_second_cut_in_during_the_first_ones_recovery_extends_the_emergency() -> None:
+    # The gap under a faster lead: 35 m, a cut-in to 6 m at 1 s that recovers by 3 s, a
+    # second to 3 m at 3.5 s (inside the first one's hold) that recovers by 6 s: one
+    # emergency, until the second has recovered too (urban seed 1 with the cloud plan had
+    # the second one judged, -15.6 m, against a car that had just cut in).
+    t = np.round(np.arange(0.0, 10.0, 0.1), 1)
+    gap = np.full(t.size, 35.0)
+    gap[(t >= 1.0) & (t < 3.0)] = 6.0
+    gap[(t >= 3.5) & (t < 6.0)] = 3.0
+    margin = gap - 17.0
+    spans = cut_ins(t, gap, np.ones(t.size, dtype=bool), margin)
+    assert spans == [(1.0, pytest.approx(6.0 + EMERGENCY_HOLD))]
 
 
 def test_a_collision_anywhere_on_the_route_is_seen(matrix: Matrix) -> None:

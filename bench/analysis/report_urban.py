@@ -69,6 +69,7 @@ def draw_time_space(
     if lead.any():
         lead_station = np.where(lead, truth["EgoStation"] + truth["TrueGap"], np.nan)
         ax.plot(truth.t - start, lead_station, color="C1", linewidth=0.8, label="front vehicle")
+    draw_cloud_plan(ax, series, start)
     for line in timelines:
         for spans, color in ((line.red, "red"), (line.yellow, "gold")):
             for a, b in spans:
@@ -87,6 +88,27 @@ def draw_time_space(
     ax.set_ylabel("station [m]")
     ax.grid(alpha=0.3)
     ax.legend(loc="upper left")
+
+
+def draw_cloud_plan(ax: Axes, series: dict[str, Series], start: float) -> None:
+    """With a cloud plan: the plan's ghost car (the ego's station plus EPC_CloudPlan.Behind)
+    and, shaded, the spans after the first plan in which there was none (the fallback to
+    the on-board eco cruise)."""
+    plan, truth = series["EPC_CloudPlan"], series["ENV_GroundTruth"]
+    valid = plan["Valid"] > 0 if len(plan) else np.zeros(0, dtype=bool)
+    if not valid.any() or not len(truth):
+        return
+    ego = np.interp(plan.t, truth.t, truth["EgoStation"])
+    ghost = np.where(valid, ego + plan["Behind"], np.nan)
+    ax.plot(plan.t - start, ghost, color="C2", linestyle="--", linewidth=0.9,
+            label="cloud plan (ghost car)")  # fmt: skip
+    t = plan.t - start
+    after = np.arange(t.size) >= int(np.argmax(valid))
+    lost = after & ~valid
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], lost.astype(np.int8), [0]))))
+    for k, (a, b) in enumerate(zip(edges[::2], edges[1::2], strict=True)):
+        ax.axvspan(t[a], t[b - 1], color="grey", alpha=0.2,
+                   label="no cloud plan: on-board eco" if k == 0 else None)  # fmt: skip
 
 
 def draw_profile(

@@ -27,6 +27,10 @@ Definitions (the choices, and why):
   below d_min that the ego closed itself is never an emergency.
 - **stop**: the speed falling below ``STOP_SPEED`` after having been above ``MOVE_SPEED``
   (hysteresis: creeping in a queue is not a new stop each time). The start is not a stop.
+- **cloud plan**: ``cloud_plan_share`` is the share of RUN (to the route end) in which
+  EPC_CloudPlan said Valid; ``cloud_fallback_s`` the seconds after the first valid plan in
+  which it did not (stale, rejected or waiting: the MAB on its own eco cruise), with the
+  intervals in ``cloud_fallbacks``. Both 0 without a cloud plan.
 - **rates**: bench.trace.rates over RUN after ``bench.analysis.metrics.WARMUP``; the worst
   relative error of a mean period against its DBC cycle.
 """
@@ -63,6 +67,7 @@ URBAN_MESSAGES = (
     "EPC_RoutePlan",
     "EPC_TrafficLight",
     "EPC_Lead",
+    "EPC_CloudPlan",
 )
 
 
@@ -118,10 +123,13 @@ def cut_ins(
     recovered = ~lead | (margin >= 0.0)
     out: list[tuple[float, float]] = []
     for k in jumps[margin[jumps] < 0.0]:
-        if out and t[k] <= out[-1][1]:
-            continue  # a second cut-in inside the first one's recovery: one emergency
         after = np.flatnonzero(recovered[k:])
         end = float(t[k + after[0]]) if len(after) else float(t[-1])
+        if out and t[k] <= out[-1][1]:
+            # a second cut-in inside the first one's recovery: one emergency, lasting
+            # until the gap has recovered from the second as well
+            out[-1] = (out[-1][0], max(out[-1][1], end + hold))
+            continue
         out.append((float(t[k]), end + hold))
     return out
 
@@ -232,4 +240,31 @@ def urban_metrics(
         **solve_time_figures(status["SolveTime"][solved], missing_p99=float("nan")),
         "worst_rate_error": abs(worst_rate.mean_error) if worst_rate else float("inf"),
         "worst_rate_message": worst_rate.label if worst_rate else "",
+        **cloud_plan_figures(s["EPC_CloudPlan"], start, end),
+    }
+
+
+def cloud_plan_figures(plan: Series, start: float, end: float) -> dict[str, Any]:
+    """The cloud plan's share of RUN and its fallbacks (see the module docstring)."""
+    on_route = plan.t <= end
+    t, valid = plan.t[on_route], plan["Valid"][on_route] > 0
+    if not valid.any():
+        return {"cloud_plan_share": 0.0, "cloud_fallback_s": 0.0, "cloud_fallbacks": []}
+    period = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    first = int(np.argmax(valid))
+    spans = []
+    k = first
+    while k < t.size:
+        if valid[k]:
+            k += 1
+            continue
+        j = k
+        while j < t.size and not valid[j]:
+            j += 1
+        spans.append((float(t[k]) - start, float(t[j - 1]) + period - start))
+        k = j
+    return {
+        "cloud_plan_share": float(valid.sum() * period / (end - start)) if end > start else 0.0,
+        "cloud_fallback_s": float(sum(b - a for a, b in spans)),
+        "cloud_fallbacks": [{"start_s": a, "end_s": b} for a, b in spans],
     }

@@ -116,6 +116,11 @@ SCENARIO_OPTIONS = {
     "seed": "traffic and sensor seed (catchup, urban; default 1)",
     "controller": "urban: eco (the eco-ACC MPC, default) or baseline (the IDM ACC)",
     "signals": "urban: plan (default) | events:FILE (ATSPM hi-res log) | events:sample",
+    "traffic": "urban: SUMO traffic volume multiplier (default 1; 0: an empty corridor)",
+    "cloud": "urban: on (default) = the EPC tracks the cloud planner's long-term plan; off = "
+    "the on-board eco cruise alone",
+    "link": "urban, with --cloud on: the emulated cellular link, "
+    "latency=S,jitter=S,loss=P,outage=START+DURATION (run time; default latency=0.05)",
     "param": "catalogue cases: NAME=VALUE, a parameter the case declares (repeatable)",
     "lead-speed": "catchup: the front vehicle's speed, m/s (default 20)",
     "gap": "catchup: the initial gap, m (default 220)",

@@ -7,15 +7,16 @@ options, metrics, criteria, per-node stats) and ``report.png`` (the scenario's f
 
 from __future__ import annotations
 
+import contextlib
 import json
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from bench.harness.run import RunResult, run_bench
 from bench.harness.sequencer import ENDED_BY_TIME, Timing
-from bench.scenarios.base import RunContext, Scenario, Verdicts
+from bench.scenarios.base import RunContext, Scenario, ServiceContext, Verdicts
 from canloop.busspec import parse_bus_spec
 from canloop.com.matrix import Matrix
 from canloop.com.rx import Receiver
@@ -89,24 +90,32 @@ def run_scenario(
     progress: Callable[[float, Receiver], None] | None = None,
     execution: str = "process",
 ) -> JudgedRun:
-    """Run ``scenario`` (already configured) into the existing folder ``out`` and judge it."""
+    """Run ``scenario`` (already configured) into the existing folder ``out`` and judge it;
+    its services (if it has any) run around the bench run."""
     run_time = scenario.run_time if duration is None else duration
-    result = run_bench(
-        scenario.without(set(without)),
-        bus_spec=bus_spec,
-        matrix=matrix,
-        timing=Timing(run_time=run_time, startup_timeout=startup_timeout),
-        run_dir=out,
-        trace_name=trace_name,
-        wait_for=without,
-        progress=progress,
-        clock=clock,
-        finish_when=scenario.finish_when,
-        execution=execution,
-    )
+    virtual = clock == "virtual" or parse_bus_spec(bus_spec).is_virtual_time
+    with contextlib.ExitStack() as stack:
+        processes = scenario.without(set(without))
+        if scenario.services is not None:
+            extra = stack.enter_context(
+                scenario.services(ServiceContext(out, scenario.values, virtual))
+            )
+            processes = tuple(replace(p, args=(*p.args, *extra.get(p.name, ()))) for p in processes)
+        result = run_bench(
+            processes,
+            bus_spec=bus_spec,
+            matrix=matrix,
+            timing=Timing(run_time=run_time, startup_timeout=startup_timeout),
+            run_dir=out,
+            trace_name=trace_name,
+            wait_for=without,
+            progress=progress,
+            clock=clock,
+            finish_when=scenario.finish_when,
+            execution=execution,
+        )
     judged = JudgedRun(scenario, result)
     if result.ok:
-        virtual = clock == "virtual" or parse_bus_spec(bus_spec).is_virtual_time
         judged.metrics, judged.verdicts, context = judge(
             scenario, result, matrix, virtual=virtual, run_time=run_time
         )

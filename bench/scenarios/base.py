@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable, Mapping
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -32,7 +33,7 @@ class ScenarioOption:
     """``canloop run SCENARIO --NAME VALUE``, passed to ``node`` as ``flag VALUE``."""
 
     name: str  # the option's name on the command line (without --), e.g. "seed"
-    node: str  # the process it configures
+    node: str  # the process it configures; SERVICES: the scenario's services read it
     flag: str  # the process's own option, e.g. "--seed"
     default: str
     help: str
@@ -54,6 +55,21 @@ class ScenarioOption:
         return value
 
 
+SERVICES = ""  # ScenarioOption.node of an option that no node takes: the services read it
+
+
+@dataclass(frozen=True)
+class ServiceContext:
+    """What a scenario's services are started with."""
+
+    run_dir: Path
+    values: Mapping[str, str]  # the scenario's option values
+    virtual: bool
+
+
+#: Starts what a run needs beside its nodes (the cloud planner and its link), and yields
+#: arguments to add to nodes' command lines (node name -> arguments); stops them at the end.
+ServicesFunction = Callable[[ServiceContext], AbstractContextManager[Mapping[str, tuple[str, ...]]]]
 MetricsFunction = Callable[[RunContext], dict[str, Any]]
 CriteriaFunction = Callable[[dict[str, Any]], Verdicts]
 ReportFunction = Callable[[RunContext, dict[str, Any], Path], None]
@@ -78,13 +94,14 @@ class Scenario:
     report: ReportFunction = _no_report
     finish_when: Callable[[Receiver], bool] | None = None
     options: tuple[ScenarioOption, ...] = ()
+    services: ServicesFunction | None = None
     #: the option values :attr:`processes` are configured with
     values: Mapping[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         nodes = {p.name for p in self.processes}
         for option in self.options:
-            if option.node not in nodes:
+            if option.node != SERVICES and option.node not in nodes:
                 raise ValueError(f"scenario {self.name!r}: option {option.name} for no node")
         defaults = {o.name: o.default for o in self.options}
         object.__setattr__(self, "values", {**defaults, **self.values})

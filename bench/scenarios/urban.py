@@ -15,17 +15,22 @@ except in emergencies; every periodic message within 5 % of its DBC rate.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 from bench.analysis.metrics import solve_time_from_stats
 from bench.analysis.report_urban import plan_signal_timelines, urban_report
 from bench.analysis.urban_metrics import URBAN_MESSAGES, urban_metrics, urban_series
+from bench.cloud_link.model import parse_link
+from bench.cloud_link.services import cloud_services
 from bench.env.urban import DATA_DIR, EGO_START_STATION, SPEED_LIMIT, EgoRoute, ego_route
+from bench.env.urban.cloud_map import write_cloud_map
 from bench.env.urban.config import parse_signals
-from bench.scenarios.base import RunContext, Scenario, ScenarioOption
+from bench.scenarios.base import SERVICES, RunContext, Scenario, ScenarioOption, ServiceContext
 from bench.scenarios.processes import ProcessSpec
 from canloop.com.rx import Receiver
 
@@ -49,6 +54,28 @@ def route() -> EgoRoute:
 def check_signals(spec: str) -> None:
     """``--signals`` as the ENV will read it (a missing event log fails here, before the run)."""
     parse_signals(spec, DATA_DIR)
+
+
+@contextlib.contextmanager
+def cloud(context: ServiceContext) -> Iterator[Mapping[str, tuple[str, ...]]]:
+    """With ``--cloud on``: the planner and the link before it for this run, and the EPC's
+    arguments to reach them (bench.cloud_link.services); the map it carries is written
+    for the run's signals."""
+    values = context.values
+    if values.get("cloud", "on") != "on":
+        yield {}
+        return
+    seed = int(values.get("seed", SEED))
+    with cloud_services(
+        context.run_dir, link=values.get("link", ""), seed=seed, virtual=context.virtual
+    ) as endpoints:
+        cloud_map = write_cloud_map(
+            endpoints.folder / "map.json", route(), values.get("signals", "plan"), MAX_RUN_TIME
+        )
+        yield {
+            "EPC": ("--cloud-url", endpoints.url, "--cloud-map", str(cloud_map),
+                    "--cloud-key", str(endpoints.key_file)),
+        }  # fmt: skip
 
 
 def route_end_reached(rx: Receiver) -> bool:
@@ -135,7 +162,9 @@ URBAN = Scenario(
         ProcessSpec("MAB", "ecu_firmware.mab", ("--controller", "eco")),
         # v_des = the speed limit; no --worst-case-decel: the MAB handles the worst-case
         # radar lead itself (docs/eco_acc_mpc.md).
-        ProcessSpec("EPC", "ecu_firmware.epc", ("--speed-limit", str(SPEED_LIMIT))),
+        ProcessSpec(
+            "EPC", "ecu_firmware.epc", ("--speed-limit", str(SPEED_LIMIT), "--cloud", "on")
+        ),
         ProcessSpec("ENV", "bench.env.urban", ("--seed", str(SEED), "--signals", "plan")),
     ),
     criteria=criteria,
@@ -160,7 +189,33 @@ URBAN = Scenario(
             "plan (timing_plan.csv) | events:FILE (ATSPM hi-res log) | events:sample",
             check=check_signals,
         ),
+        ScenarioOption(
+            "traffic",
+            "ENV",
+            "--traffic-scale",
+            "1",
+            "SUMO traffic volume multiplier (0: an empty corridor, the DP lower bound's world)",
+            check=float,
+        ),
+        ScenarioOption(
+            "cloud",
+            "EPC",
+            "--cloud",
+            "on",
+            "on (default, as the paper's bench): the EPC tracks the cloud planner's long-term "
+            "plan over the emulated link; off: the on-board eco cruise alone",
+            choices=("on", "off"),
+        ),
+        ScenarioOption(
+            "link",
+            SERVICES,
+            "",
+            "latency=0.05",
+            "the cloud link: latency=S,jitter=S,loss=P,outage=START+DURATION (run time)",
+            check=parse_link,
+        ),
     ),
+    services=cloud,
 )
 
 __all__ = ["URBAN", "URBAN_MESSAGES", "route", "route_end_reached"]

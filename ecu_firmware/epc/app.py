@@ -5,6 +5,8 @@ Route plan: ``--speed-limit`` is sent as SpeedLimit and, unless ``--desired-spee
 given, as the eco-ACC's DesiredSpeed too (the urban case: v_des = the legal limit).
 The driver's set speed (ENV_DriverInput, :mod:`ecu_firmware.epc.driver`) caps that
 desired speed while the driver has the ACC on; missing, stale or off, it changes nothing.
+Cloud plan (``--cloud on``): the long-term plan from the cloud planner, tracked and sent as
+EPC_CloudPlan (:mod:`ecu_firmware.epc.cloud_session`); off, EPC_CloudPlan says Valid 0.
 Traffic light: see :mod:`ecu_firmware.epc.spat` (``Valid 0`` when ENV_SPaT is missing,
 stale, inconsistent or dark); the route plan's GreenWaveMin / GreenWaveMax come from the
 same SPaT (:func:`ecu_firmware.epc.spat.green_wave`; 0 = no bound).
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -21,6 +24,9 @@ from canloop.com.forecast import decode_forecast, encode_forecast
 from canloop.com.matrix import Matrix
 from canloop.com.node import Outputs
 from canloop.com.rx import Receiver
+from ecu_firmware.epc.cloud_client import CloudClient
+from ecu_firmware.epc.cloud_plan import CloudConfig, CloudMap, CloudMapError
+from ecu_firmware.epc.cloud_session import CLOUD_OFF, CloudOutput, CloudSession
 from ecu_firmware.epc.degraded import (
     SignalMemory,
     hold_lost_signal,
@@ -52,6 +58,7 @@ from ecu_firmware.epc.spat import (
     traffic_light,
 )
 
+RUN_STATE = 1  # BENCH_Control.ScenarioState "run"
 FORECAST_SPACING = 0.5  # s between EPC_LeadForecast points
 FORECAST_POINTS = 24  # 8 instances x 3 points: 0 .. 11.5 s, beyond the MPC's 10 s
 
@@ -150,6 +157,35 @@ def compute(
     return track, EpcOutputs(lead, forecast, desired, config.speed_limit, light, wave)
 
 
+def decode_run_time(rx: Receiver, now: float) -> float | None:
+    """Seconds since the bench's RUN (BENCH_Control.SimTime, aged), or None before RUN."""
+    control = rx.latest("BENCH_Control")
+    if control is None or control.signals["ScenarioState"] != RUN_STATE:
+        return None
+    return float(control.signals["SimTime"]) + max(0.0, now - control.rx_time)
+
+
+def decode_station(rx: Receiver, now: float) -> float | None:
+    """The car's station on the route (PLANT_Pose, standing for a map-matched GNSS fix)."""
+    pose = rx.latest("PLANT_Pose")
+    if pose is None or not rx.valid("PLANT_Pose", now):
+        return None
+    return float(pose.signals["Station"])
+
+
+def encode_cloud(out: CloudOutput) -> Outputs:
+    return {
+        "EPC_CloudPlan": {
+            "PlanSpeed": min(max(out.speed, 0.0), 655.35),
+            "Behind": min(max(out.behind, -204.8), 204.7),
+            "PlanAge": min(max(out.age, 0.0), 102.3),
+            "Valid": float(out.valid),
+            "State": float(out.state),
+            "PlanId": float(out.plan_id),
+        }
+    }
+
+
 def encode(out: EpcOutputs, forecast_frames: int) -> Outputs:
     return {
         "EPC_Lead": {
@@ -188,8 +224,11 @@ def warm_up_fusion(params: FusionParams) -> None:
 class EpcApp:
     period = 0.05
 
-    def __init__(self, matrix: Matrix, config: EpcConfig) -> None:
+    def __init__(
+        self, matrix: Matrix, config: EpcConfig, cloud: CloudSession | None = None
+    ) -> None:
         self.config = config
+        self.cloud = cloud
         self.radar_objects = len(matrix.get("ENV_RadarObject").mux_values)
         self.v2v_frames = len(matrix.get("ENV_V2VForecast").mux_values)
         self.forecast_frames = len(matrix.get("EPC_LeadForecast").mux_values)
@@ -203,10 +242,12 @@ class EpcApp:
 
     def diagnostic_checks(self, now: float) -> dict[str, bool]:
         """The EPC's own monitor for its fault memory (dbc/diag/epc.toml): True = failed.
-        Untested while not every radar instance is fresh (its timeout DTC tells that)."""
-        if self._radar_plausible is None:
-            return {}
-        return {"plausibility:radar": not self._radar_plausible}
+        Untested while not every radar instance is fresh (its timeout DTC tells that); the
+        cloud plan's only with --cloud on."""
+        checks = {} if self.cloud is None else self.cloud.diagnostic_checks()
+        if self._radar_plausible is not None:
+            checks["plausibility:radar"] = not self._radar_plausible
+        return checks
 
     def reset(self) -> None:
         """ECUReset: tracks and signal memory start again."""
@@ -233,7 +274,16 @@ class EpcApp:
         self.signal_memory, light = hold_lost_signal(
             self.signal_memory, out.light, spat_fresh=inputs.spat is not None, speed=ego, now=now
         )
-        return encode(replace(out, lead=lead, light=light), self.forecast_frames)
+        cloud = CLOUD_OFF
+        if self.cloud is not None:
+            cloud = self.cloud.step(decode_run_time(rx, now), decode_station(rx, now), ego)
+        return {
+            **encode(replace(out, lead=lead, light=light), self.forecast_frames),
+            **encode_cloud(cloud),
+        }
+
+    def stats(self) -> dict[str, object]:
+        return {} if self.cloud is None else {"cloud": self.cloud.stats()}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -252,6 +302,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="predict the lead braking at this rate (m/s²) when no V2V",
     )
+    cloud = parser.add_argument_group("cloud plan (ecu_firmware/epc/cloud_plan.py)")
+    cloud.add_argument("--cloud", choices=("on", "off"), default="off",
+                       help="track the cloud planner's long-term plan (default off)")  # fmt: skip
+    cloud.add_argument("--cloud-url", default=None, help="the planner (or the link before it)")
+    cloud.add_argument("--cloud-map", type=Path, default=None,
+                       help="the route and its signal plans (JSON)")  # fmt: skip
+    cloud.add_argument("--cloud-key", type=Path, default=None,
+                       help="file with the hex key the planner signs its plans with")  # fmt: skip
+    cloud.add_argument("--cloud-time-weight", type=float, default=None,
+                       help="J per second of travel time asked of the planner")  # fmt: skip
+
+
+def cloud_session(args: argparse.Namespace) -> CloudSession | None:
+    """The cloud plan from the options, or None with --cloud off; SystemExit naming what
+    is missing or unreadable."""
+    if args.cloud == "off":
+        return None
+    for option in ("cloud_url", "cloud_map", "cloud_key"):
+        if getattr(args, option) is None:
+            raise SystemExit(f"EPC: --cloud on needs --{option.replace('_', '-')}")
+    try:
+        cloud_map = CloudMap.load(args.cloud_map)
+        key = bytes.fromhex(args.cloud_key.read_text().strip())
+    except CloudMapError as exc:
+        raise SystemExit(f"EPC: {exc}") from None
+    except (OSError, ValueError) as exc:
+        raise SystemExit(f"EPC: --cloud-key {args.cloud_key}: {exc}") from None
+    client = CloudClient(args.cloud_url, virtual=getattr(args, "virtual_time", False))
+    return CloudSession(cloud_map, key, client, CloudConfig(time_weight=args.cloud_time_weight))
 
 
 def from_arguments(matrix: Matrix, args: argparse.Namespace) -> EpcApp:
@@ -260,4 +339,5 @@ def from_arguments(matrix: Matrix, args: argparse.Namespace) -> EpcApp:
         if value is not None and not value >= 0.0:
             raise SystemExit(f"EPC: --{option.replace('_', '-')} must be >= 0, got {value}")
     desired = args.speed_limit if args.desired_speed is None else args.desired_speed
-    return EpcApp(matrix, EpcConfig(desired, args.speed_limit, args.worst_case_decel))
+    config = EpcConfig(desired, args.speed_limit, args.worst_case_decel)
+    return EpcApp(matrix, config, cloud_session(args))

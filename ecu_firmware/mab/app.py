@@ -55,6 +55,15 @@ def decode_light(rx: Receiver, now: float) -> LightMessage | None:
     return LightMessage(bool(s["Valid"]), s["Distance"], s["RedStart"], s["RedEnd"])
 
 
+def decode_cloud_speed(rx: Receiver, now: float) -> float | None:
+    """EPC_CloudPlan's PlanSpeed when the message is fresh and says Valid, else None (the
+    on-board eco cruise then)."""
+    snap = rx.latest("EPC_CloudPlan")
+    if snap is None or not rx.valid("EPC_CloudPlan", now) or not snap.signals["Valid"]:
+        return None
+    return float(snap.signals["PlanSpeed"])
+
+
 def decode_speed(rx: Receiver) -> float:
     """The last reported speed for the lane keeper's gain schedule (0 before the first:
     the unscheduled gains, as at standstill). Stale is still the best estimate of speed."""
@@ -88,6 +97,7 @@ def decode_long_inputs(rx: Receiver, now: float, forecast_frames: int) -> LongIn
             if plan is not None and plan_ok
             else None
         ),
+        cloud_speed=decode_cloud_speed(rx, now),
     )
 
 

@@ -86,6 +86,7 @@ class EcoSpeedConfig:
     # on tests/urban_sim.py's corridors late "stop" decisions at the yellow braked with
     # friction, 7-9 % of the traction energy, and lost whole cycles)
     pace_margin: float = 3.6
+    cloud_plan: bool = True  # track EPC_CloudPlan's speed when it is valid
 
 
 class GlideMode(IntEnum):

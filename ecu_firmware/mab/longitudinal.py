@@ -116,6 +116,7 @@ class LongInputs:
     light: LightMessage | None = None  # None: EPC_TrafficLight stale or never received
     lead_radar_only: bool = False  # EPC_Lead.Source radar: no V2V, assume the worst case
     green_wave: GreenWaveRange | None = None  # EPC_RoutePlan.GreenWaveMin / Max (eco only)
+    cloud_speed: float | None = None  # EPC_CloudPlan.PlanSpeed when valid (eco only)
 
 
 @dataclass(frozen=True)
@@ -213,9 +214,13 @@ def mpc_input(inputs: LongInputs, config: LongConfig) -> MpcInput:
 def eco_reference(
     state: LongState, inp: MpcInput, inputs: LongInputs, config: LongConfig
 ) -> tuple[LongState, MpcInput]:
-    """The MPC input with the eco reference speed: the eco cruise, the green-wave advisory,
-    then pulse and glide on a free road (:mod:`ecu_firmware.mab.eco_speed`)."""
-    cruise = eco_cruise(inputs.green_wave, inp.desired_speed, config.eco)
+    """The MPC input with the eco reference speed: the cloud plan's speed where there is one,
+    else the eco cruise, then the green-wave advisory, then pulse and glide on a free road
+    (:mod:`ecu_firmware.mab.eco_speed`)."""
+    if inputs.cloud_speed is not None and config.eco.cloud_plan:
+        cruise = min(inputs.cloud_speed, inp.desired_speed)
+    else:
+        cruise = eco_cruise(inputs.green_wave, inp.desired_speed, config.eco)
     reference = green_wave_reference(inputs.green_wave, cruise, config.eco)
     headway = config.model.d_min_standstill + config.eco.free_headway * inp.speed
     free = inp.red_light is None and not (inputs.lead_present and inputs.lead_distance < headway)
