@@ -1,7 +1,8 @@
 """The cloud plan in closed loop: ``canloop run urban --cloud on`` in virtual time, with the
 planner and the emulated link as real processes, and the link's faults.
 
-- nominal: every urban criterion met, the plan tracked for most of the route;
+- nominal (in tests/test_urban_scenario.py, seeds 1-3): every urban criterion met, the
+  plan tracked for most of the route; ``--cloud off``: no planner, EPC_CloudPlan off;
 - a 30 s outage mid-route: no criterion broken, the fallback to the on-board eco cruise in
   the trace (EPC_CloudPlan Valid 0, State stale) and in the metrics, plans again after it;
 - a man in the middle: every plan refused (State rejected), never tracked;
@@ -28,7 +29,7 @@ PARALLEL_RUNS = 2
 OUTAGE = (100.0, 130.0)
 LOSSY = "latency=0.3,jitter=0.1,loss=0.4"
 RUNS: dict[str, tuple[str, ...]] = {
-    "nominal": (),
+    "onboard": ("--cloud", "off", "--duration", "30"),
     "outage": ("--link", f"latency=0.05,outage={OUTAGE[0]:g}+{OUTAGE[1] - OUTAGE[0]:g}"),
     "tamper": ("--link", "latency=0.05,tamper=1", "--duration", "30"),
     "lossy-process": ("--link", LOSSY, "--duration", "60", "--exec", "process"),
@@ -37,7 +38,7 @@ RUNS: dict[str, tuple[str, ...]] = {
 
 
 def _run(out: Path, extra: tuple[str, ...]) -> dict[str, Any]:
-    argv = ["run", "urban", "--out", str(out), "--cloud", "on", "--clock", "virtual",
+    argv = ["run", "urban", "--out", str(out), "--clock", "virtual",
             "--bus", f"canloop:c{uuid.uuid4().hex[:10]}", "--wait", "120"]  # fmt: skip
     if "--exec" not in extra:
         argv += ["--exec", "co-scheduled"]
@@ -90,21 +91,13 @@ def _exchanges(summary: dict[str, Any]) -> list[dict[str, Any]]:
     return [json.loads(line) for line in text.splitlines()]
 
 
-def test_the_cloud_plan_meets_every_urban_criterion(runs):
-    summary = runs["nominal"]
+def test_cloud_off_is_the_on_board_eco_alone(runs):
+    summary = runs["onboard"]
     assert _ok(summary), summary["_stderr"]
-    assert not _failures(summary), _failures(summary)
-    m = summary["metrics"]
-    cloud = summary["nodes"]["EPC"]["stats"]["app"]["cloud"]
-    print(
-        f"cloud plan, seed 1: {m['energy_wh_per_km']:.1f} Wh/km, {m['travel_time_s']:.1f} s, "
-        f"plan tracked {m['cloud_plan_share']:.0%} of the route, {cloud['plans']} plans "
-        f"({cloud['requests']})"
-    )
-    assert m["cloud_plan_share"] > 0.9
-    assert cloud["plans"] >= 5 and cloud["rejected"] == 0 and cloud["link"]["lost"] == 0
-    computed = [e["compute_wall_s"] for e in _exchanges(summary)]
-    assert len(computed) == cloud["link"]["sent"]
+    _t, valid, state = _plan_frames(summary)
+    assert valid.size > 250 and not np.any(valid == 1) and np.all(state == PlanState.OFF)
+    assert not (Path(summary["_dir"]) / "cloud").exists()
+    assert "cloud" not in summary["nodes"]["EPC"]["stats"]["app"]
 
 
 def test_an_outage_falls_back_and_the_plan_comes_back(runs):

@@ -90,6 +90,7 @@ def test_canloop_dbc_keeps_the_canloop_profile(matrix: Matrix) -> None:
     protected = [spec for spec in matrix.messages if spec.protection is not None]
     assert sorted(spec.name for spec in protected) == [
         "ENV_DriverInput",
+        "EPC_CloudPlan",
         "EPC_Lead",
         "MAB_LongCmd",
         "MAB_SteerCmd",

@@ -57,6 +57,8 @@ def _run(out: Path, seed: int, controller: str) -> dict[str, Any]:
         "run", "urban", "--out", str(out), "--seed", str(seed), "--controller", controller,
         "--clock", "virtual", "--exec", "co-scheduled", "--bus", bus,
         "--wait", str(STARTUP_WAIT),
+        # the eco-ACC with the cloud plan (urban's default); the IDM takes no plan
+        "--cloud", "on" if controller == "eco" else "off",
         timeout=900,
     )  # fmt: skip
     summary_path = out / "summary.json"
@@ -97,6 +99,12 @@ def test_eco_acc_meets_every_criterion(runs, seed: int) -> None:  # type: ignore
         f"{100 * m['routine_brake_energy_share']:.2f} % (+{m['emergency_brake_energy_kj']:.1f} kJ "
         f"in {m['cut_ins']} cut-ins), worst rate error {m['worst_rate_error']:.4f}"
     )
+    cloud = summary["nodes"]["EPC"]["stats"]["app"]["cloud"]
+    print(
+        f"  cloud plan tracked {m['cloud_plan_share']:.0%} of the route: {cloud['plans']} "
+        f"plans, requests {cloud['requests']}, link {cloud['link']}"
+    )
+    assert m["cloud_plan_share"] > 0.9 and cloud["rejected"] == 0  # urban's default: on
     # Every criterion of the issue, the gap margin behind moving traffic (>= -0.5 m) included.
     failed = _failures(summary)
     assert not failed, f"seed {seed}, eco-ACC: " + "; ".join(failed)
@@ -217,11 +225,29 @@ def test_no_ground_truth_is_not_the_end(matrix: Matrix) -> None:
 def test_options_become_process_arguments() -> None:
     urban = SCENARIOS["urban"].configure({"seed": "7", "controller": "baseline", "signals": None})
     args = {p.name: p.args for p in urban.processes}
-    assert args["ENV"] == ("--seed", "7", "--signals", "plan")
+    assert args["ENV"] == ("--seed", "7", "--signals", "plan", "--traffic-scale", "1")
     assert args["MAB"] == ("--controller", "baseline")
     assert args["PLANT"] == ("--initial-speed", "0", "--initial-station", "10.0")
     assert "--worst-case-decel" not in args["EPC"]
-    assert urban.values == {"seed": "7", "controller": "baseline", "signals": "plan"}
+    assert args["EPC"][-2:] == ("--cloud", "on")  # the link's option is the services', no node's
+    assert urban.values == {
+        "seed": "7",
+        "controller": "baseline",
+        "signals": "plan",
+        "traffic": "1",
+        "cloud": "on",
+        "link": "latency=0.05",
+    }
+    off = SCENARIOS["urban"].configure({"cloud": "off", "link": "latency=0.3,loss=0.05"})
+    assert {p.name: p.args for p in off.processes}["EPC"][-2:] == ("--cloud", "off")
+    assert off.values["link"] == "latency=0.3,loss=0.05"
+
+
+def test_a_bad_link_or_traffic_option_is_refused() -> None:
+    with pytest.raises(ScenarioOptionError, match="--link 'loss=2'.*want >= 0 and <= 1"):
+        SCENARIOS["urban"].configure({"link": "loss=2"})
+    with pytest.raises(ScenarioOptionError, match="--traffic 'lots'"):
+        SCENARIOS["urban"].configure({"traffic": "lots"})
 
 
 def test_catchup_is_unchanged_by_default() -> None:

@@ -94,9 +94,11 @@ def draw_cloud_plan(ax: Axes, series: dict[str, Series], start: float) -> None:
     """With a cloud plan: the plan's ghost car (the ego's station plus EPC_CloudPlan.Behind)
     and, shaded, the spans after the first plan in which there was none (the fallback to
     the on-board eco cruise)."""
-    plan, truth = series["EPC_CloudPlan"], series["ENV_GroundTruth"]
-    valid = plan["Valid"] > 0 if len(plan) else np.zeros(0, dtype=bool)
-    if not valid.any() or not len(truth):
+    plan, truth = series.get("EPC_CloudPlan"), series["ENV_GroundTruth"]
+    if plan is None or not len(plan) or not len(truth):
+        return  # a trace from before the cloud plan, or without one
+    valid = plan["Valid"] > 0
+    if not valid.any():
         return
     ego = np.interp(plan.t, truth.t, truth["EgoStation"])
     ghost = np.where(valid, ego + plan["Behind"], np.nan)

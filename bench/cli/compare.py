@@ -55,6 +55,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         "--jobs", type=int, default=1, help="runs at once (embedded bus only; default 1)"
     )
     parser.add_argument("--duration", type=float, default=None, help="max seconds in RUN")
+    parser.add_argument(
+        "--cloud",
+        choices=("on", "off"),
+        default=None,
+        help="the eco-ACC's runs with the cloud plan (on, urban's default) or the on-board eco "
+        "cruise alone (off)",
+    )
+    parser.add_argument("--link", default=None, help="the cloud link (see canloop run --link)")
+    parser.add_argument("--traffic", default=None, help="SUMO traffic volume multiplier")
+    parser.add_argument(
+        "--exec", choices=("process", "co-scheduled"), default=None, help="see canloop run --exec"
+    )
     parser.set_defaults(func=run)
 
 
@@ -99,6 +111,15 @@ def _command(args: argparse.Namespace, planned: PlannedRun) -> list[str]:
         command += ["--signals", args.signals]
     if args.duration is not None:
         command += ["--duration", str(args.duration)]
+    for option in ("traffic", "exec"):
+        if getattr(args, option) is not None:
+            command += [f"--{option}", getattr(args, option)]
+    if planned.controller == ECO:
+        for option in ("cloud", "link"):
+            if getattr(args, option) is not None:
+                command += [f"--{option}", getattr(args, option)]
+    elif any(o.name == "cloud" for o in SCENARIOS[args.scenario].options):
+        command += ["--cloud", "off"]  # the baseline's IDM takes no plan: no planner for it
     return command
 
 
@@ -142,7 +163,9 @@ def run(args: argparse.Namespace) -> int:
         if len(set(args.seeds)) != len(args.seeds):
             raise ValueError(f"--seeds {args.seeds}: each seed once")
         # Bad options fail here, once, not in every child run.
-        SCENARIOS[args.scenario].configure({"signals": args.signals})
+        SCENARIOS[args.scenario].configure(
+            {"signals": args.signals, "cloud": args.cloud, "link": args.link, "traffic": args.traffic}
+        )
         out = _prepare(args.out, args.scenario)
     except (BusSpecError, ValueError, FileExistsError) as exc:
         print(f"canloop compare: {exc}", file=sys.stderr)
@@ -170,6 +193,9 @@ def run(args: argparse.Namespace) -> int:
         "scenario": args.scenario,
         "clock": args.clock,
         "signals": args.signals or "plan",
+        "cloud": args.cloud or "on",
+        "link": args.link,
+        "traffic": args.traffic,
         "jobs": args.jobs,
         "wall_seconds": {"total": time.monotonic() - started, **walls},
         **comparison.as_dict(),
@@ -177,7 +203,8 @@ def run(args: argparse.Namespace) -> int:
     (out / "comparison.json").write_text(json.dumps(record, indent=2, default=str))
     text = markdown(
         comparison,
-        title=f"canloop compare {args.scenario}: eco-ACC vs baseline, seeds "
+        title=f"canloop compare {args.scenario}: eco-ACC (cloud plan {args.cloud or 'on'}) vs "
+        f"baseline, seeds "
         f"{' '.join(map(str, args.seeds))} ({args.clock} time)",
     )
     (out / "comparison.md").write_text(text)

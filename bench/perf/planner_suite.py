@@ -1,9 +1,9 @@
 """The cloud planner's compute time (issue 18: under 1 s for the 2.5 km corridor).
 
 The corridor request of tests/test_cloud_planner.py (five fixed-time signals, the car at
-rest at the start) planned on the default grid, against the same request on a grid with
-twice the time bins' width (1 s), measured in the same run: median and p99 over the
-repeats, and the plans' energy per km and travel time.
+rest at the start) planned on the default grid (0.75 s bins), against the same request on
+the finer grid of 0.5 s bins, measured in the same run: median and p99 over the repeats,
+and the plans' energy per km and travel time.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from cloud.planner.dp import GRID, Grid, plan
 from cloud.planner.request import parse
 
 TARGET_S = 1.0
+FINE_TIME_STEP = 0.5  # s: the bins the default was chosen against (cloud/planner/dp.py)
 SIGNALS = ((420, 10), (900, 40), (1400, 70), (1950, 5), (2300, 50))  # station m, green start s
 
 
@@ -33,7 +34,7 @@ def corridor() -> dict[str, Any]:
 
 def run(quick: bool = False) -> tuple[list[Row], dict[str, Any]]:
     request = parse(corridor())
-    coarse = Grid(GRID.step, GRID.speed_step, 2 * GRID.time_step)
+    coarse = Grid(GRID.step, GRID.speed_step, FINE_TIME_STEP)  # the baseline: finer bins
     times: dict[str, list[float]] = {"default": [], "coarse": []}
     found = {}
     for _ in range(3 if quick else 10):

@@ -18,8 +18,11 @@ share one, the plan is the optimum: the tests compare it with a brute-force sear
 every speed sequence and wait on small grids. A stop line sits on its nearest station.
 
 All moves of one station at once with numpy (the pairs the acceleration limits allow, over
-the bins that hold labels): about 1 s for the 2.5 km corridor at the default grid on this
-machine (``python -m bench.perf --suite planner``).
+the bins that hold labels): about 0.4 s for the 2.5 km corridor at the default grid on this
+machine (``python -m bench.perf --suite planner``). The default bin is 0.75 s: on the urban
+corridor's plans its cost is within 1 % of 0.5 s bins' (1186 against 1179 kJ from the start,
+0.1-0.8 % from two stations further on) at a third of the compute (0.43 against 1.35 s);
+1 s bins cost 0.6-1.3 % more again.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ from cloud.planner.request import PlanRequest, Signal
 class Grid:
     step: float = 20.0  # m between stations
     speed_step: float = 1.0  # m/s
-    time_step: float = 0.5  # s per time bin
+    time_step: float = 0.75  # s per time bin (see the module docstring)
 
 
 GRID = Grid()
