@@ -15,13 +15,14 @@ from ecu_firmware.epc.cloud_plan import (
     CloudConfig,
     CloudMap,
     PlanRejectedError,
+    Signal,
     accept_plan,
     plan_request,
 )
 
 MAP = CloudMap(
     {"length": 600.0, "speed_limit": 15.0},
-    ((1, 300.0, ((0.0, 20.0), (50.0, 80.0), (110.0, 140.0))),),
+    (Signal(1, 300.0, ((0.0, 20.0), (50.0, 80.0), (110.0, 140.0))),),
 )
 
 

@@ -20,6 +20,7 @@ from ecu_firmware.epc.cloud_plan import (
     CloudMapError,
     CloudPlan,
     PlanRejectedError,
+    Signal,
     accept_plan,
     ghost,
     plan_reference,
@@ -142,8 +143,8 @@ def test_what_is_not_a_plan_is_refused(body, signature, why):
 MAP = CloudMap(
     {"length": 1000.0, "speed_limit": 15.0},
     (
-        (1, 200.0, ((0.0, 30.0), (60.0, 90.0), (120.0, 150.0))),
-        (2, 600.0, ((10.0, 40.0), (70.0, 100.0))),
+        Signal(1, 200.0, ((0.0, 30.0), (60.0, 90.0), (120.0, 150.0))),
+        Signal(2, 600.0, ((10.0, 40.0), (70.0, 100.0))),
     ),
 )
 
@@ -160,10 +161,26 @@ def test_the_request_is_what_the_planner_accepts():
 
 
 def test_a_window_shorter_than_the_queue_clearance_is_left_out():
-    cloud_map = CloudMap({"length": 500.0, "speed_limit": 15.0}, ((1, 300.0, ((0, 10), (50, 90))),))
+    cloud_map = CloudMap(
+        {"length": 500.0, "speed_limit": 15.0}, (Signal(1, 300.0, ((0, 10), (50, 90))),)
+    )
     config = CloudConfig(queue_clearance=12.0)
     request = plan_request(cloud_map, station=0.0, speed=0.0, now=0.0, config=config)
     assert request["signals"][0]["greens"] == [[62.0, 90.0]]
+
+
+def test_the_maps_own_queue_clearance_wins(tmp_path):
+    path = tmp_path / "map.json"
+    path.write_text(
+        '{"route": {"length": 500, "speed_limit": 15}, "signals": ['
+        '{"id": 1, "station": 300, "greens": [[0, 30], [50, 90]], "queue_clearance": 3.5},'
+        '{"id": 2, "station": 400, "greens": [[0, 30], [50, 90]]}]}'
+    )
+    cloud_map = CloudMap.load(path)
+    request = plan_request(cloud_map, station=0.0, speed=0.0, now=0.0, config=CloudConfig())
+    first, second = request["signals"]
+    assert first["greens"] == [[3.5, 30.0], [53.5, 90.0]]
+    assert second["greens"] == [[6.0, 30.0], [56.0, 90.0]]  # CloudConfig's default
 
 
 def test_a_bad_map_names_the_file(tmp_path):

@@ -244,7 +244,7 @@ def test_options_become_process_arguments() -> None:
 
 
 def test_a_bad_link_or_traffic_option_is_refused() -> None:
-    with pytest.raises(ScenarioOptionError, match="--link 'loss=2'.*want >= 0 and <= 1"):
+    with pytest.raises(ScenarioOptionError, match=r"--link 'loss=2'.*want >= 0 and <= 1"):
         SCENARIOS["urban"].configure({"link": "loss=2"})
     with pytest.raises(ScenarioOptionError, match="--traffic 'lots'"):
         SCENARIOS["urban"].configure({"traffic": "lots"})

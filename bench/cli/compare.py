@@ -164,7 +164,12 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--seeds {args.seeds}: each seed once")
         # Bad options fail here, once, not in every child run.
         SCENARIOS[args.scenario].configure(
-            {"signals": args.signals, "cloud": args.cloud, "link": args.link, "traffic": args.traffic}
+            {
+                "signals": args.signals,
+                "cloud": args.cloud,
+                "link": args.link,
+                "traffic": args.traffic,
+            }
         )
         out = _prepare(args.out, args.scenario)
     except (BusSpecError, ValueError, FileExistsError) as exc:

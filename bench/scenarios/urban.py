@@ -70,7 +70,11 @@ def cloud(context: ServiceContext) -> Iterator[Mapping[str, tuple[str, ...]]]:
         context.run_dir, link=values.get("link", ""), seed=seed, virtual=context.virtual
     ) as endpoints:
         cloud_map = write_cloud_map(
-            endpoints.folder / "map.json", route(), values.get("signals", "plan"), MAX_RUN_TIME
+            endpoints.folder / "map.json",
+            route(),
+            values.get("signals", "plan"),
+            MAX_RUN_TIME,
+            float(values.get("traffic", "1")),
         )
         yield {
             "EPC": ("--cloud-url", endpoints.url, "--cloud-map", str(cloud_map),

@@ -59,11 +59,22 @@ class CloudMapError(ValueError):
 
 
 @dataclass(frozen=True)
+class Signal:
+    """A stop line on the map: its signal's greens (run time) and, if the map knows it, the
+    seconds its queue needs to clear at a green's start (else CloudConfig's)."""
+
+    id: int
+    station: float
+    greens: tuple[tuple[float, float], ...]
+    queue_clearance: float | None = None
+
+
+@dataclass(frozen=True)
 class CloudMap:
     """The route and its signals as the EPC knows them (times are run times)."""
 
     route: Mapping[str, Any]  # the planner request's "route" object
-    signals: tuple[tuple[int, float, tuple[tuple[float, float], ...]], ...]  # id, station, greens
+    signals: tuple[Signal, ...]
 
     @classmethod
     def load(cls, path: Path) -> CloudMap:
@@ -75,17 +86,18 @@ class CloudMap:
             route = raw["route"]
             float(route["length"])
             signals = tuple(
-                (
+                Signal(
                     int(s["id"]),
                     float(s["station"]),
                     tuple((float(a), float(b)) for a, b in s["greens"]),
+                    float(s["queue_clearance"]) if "queue_clearance" in s else None,
                 )
                 for s in raw["signals"]
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise CloudMapError(
                 f"--cloud-map {path}: want {{route: {{length, speed_limit}}, signals: "
-                f"[{{id, station, greens: [[start, end], ...]}}]}} ({exc!r})"
+                f"[{{id, station, greens: [[start, end], ...], queue_clearance?}}]}} ({exc!r})"
             ) from None
         return cls(route, signals)
 
@@ -103,8 +115,9 @@ class CloudConfig:
     horizon: float = 600.0  # s of signal greens sent with a request
     time_weight: float | None = None  # J/s; None: the planner's default
     max_age: float = 2.0  # s: a reply whose plan starts longer ago than this is refused
-    # s after a green's start that the plan may reach the line: the queue that waited
-    # through the red is still moving off before then (the planner knows no traffic).
+    # s after a green's start that the plan may reach the line, where the map does not say:
+    # the queue that waited through the red is still moving off before then (the planner
+    # knows no traffic).
     # Urban seeds 1-5 (virtual time): 0 s 100.2 Wh/km, 6 s 91.8, 12 s 97.2 (on-board eco
     # 98.5): arriving at the green's start meets the queue's tail, later squeezes the
     # windows so that the plan must hurry between them.
@@ -171,16 +184,17 @@ def plan_request(
     """The planner request (``cloud/planner/request.py``'s format) for the car's state."""
     station = min(max(station, 0.0), cloud_map.length - 1.0)
     signals = []
-    for ident, line, greens in cloud_map.signals:
-        if line <= station:
+    for signal in cloud_map.signals:
+        if signal.station <= station:
             continue
+        clear = config.queue_clearance if signal.queue_clearance is None else signal.queue_clearance
         windows = [
-            [round(max(a + config.queue_clearance - now, 0.0), 3), round(b - now, 3)]
-            for a, b in greens
-            if b > now and a + config.queue_clearance < b and a - now < config.horizon
+            [round(max(a + clear - now, 0.0), 3), round(b - now, 3)]
+            for a, b in signal.greens
+            if b > now and a + clear < b and a - now < config.horizon
         ]
         if windows:
-            signals.append({"id": ident, "station": line, "greens": windows})
+            signals.append({"id": signal.id, "station": signal.station, "greens": windows})
     request: dict[str, Any] = {
         "route": dict(cloud_map.route),
         "signals": signals,
