@@ -19,7 +19,13 @@ from bench.replay.process_replay import (
     node_inputs,
     replay_node,
 )
-from bench.replay.references import REFERENCE_DIR, ReferenceSet, check_node
+from bench.replay.references import (
+    REFERENCE_DIR,
+    ReferenceSet,
+    check_node,
+    new_reference_input,
+    write_trace,
+)
 from bench.trace import decode, from_messages, read_trace
 from canloop.com.matrix import Matrix
 from ecu_firmware.eco_acc.mpc import EcoAccMpc, MpcParams
@@ -140,6 +146,32 @@ def test_update_refs_writes_only_when_asked(
     assert "PASS" in capsys.readouterr().out
     assert copy.outputs("MAB").read_bytes() == refreshed  # unchanged behaviour: file kept
     assert main(["process-replay", "EPC", "--ref", str(ref)]) == 0
+
+
+def test_a_new_input_cut_from_a_virtual_time_trace_replays(tmp_path: Path, matrix: Matrix) -> None:
+    """A virtual-time run's trace counts bus time from 0; its excerpt in BLF (which keeps no
+    start time before 1990) comes back shifted, and the window must follow (an excerpt from
+    28 s on once replayed 0 input frames)."""
+    frames = read_trace(REFERENCE_DIR / "input.blf")
+    t0 = frames[0].timestamp
+    virtual = [
+        can.Message(
+            timestamp=f.timestamp - t0,
+            arbitration_id=f.arbitration_id,
+            is_extended_id=f.is_extended_id,
+            data=f.data,
+        )
+        for f in frames
+    ]
+    trace = tmp_path / "run" / "trace.log"
+    trace.parent.mkdir()
+    write_trace(trace, virtual)
+    refs = new_reference_input(
+        trace, tmp_path / "reference", matrix, scenario="catchup", window=(6.0, 11.0)
+    )
+    verdict = check_node(refs, "MAB", matrix, update=True)
+    assert verdict.run.inputs_fed > 1000  # 5 s of the MAB's inputs
+    assert verdict.run.end - verdict.run.start == pytest.approx(5.0)
 
 
 def test_bad_reference_folder_is_one_line_and_exit_2(

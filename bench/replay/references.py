@@ -200,6 +200,11 @@ def new_reference_input(
         raise ReferenceError(f"{trace}: no frames between {window[0]} and {window[1]} s of RUN")
     directory.mkdir(parents=True, exist_ok=True)
     write_trace(directory / INPUT_NAME, excerpt)
+    # A format need not keep the absolute time base: BLF stores no start time before 1990,
+    # so a virtual-time excerpt (bus time from 0) reads back shifted to start at 0. The
+    # window follows what the input file gives back, or it would select nothing of it.
+    shift = read_trace(directory / INPUT_NAME)[0].timestamp - excerpt[0].timestamp
+    start, end = start + shift, end + shift
     args = {p.name: list(p.args) for p in SCENARIOS[scenario].processes if p.name in CONFIGS}
     refs = ReferenceSet(
         directory=directory,
