@@ -30,7 +30,8 @@ OUTAGE = (100.0, 130.0)
 LOSSY = "latency=0.3,jitter=0.1,loss=0.4"
 RUNS: dict[str, tuple[str, ...]] = {
     "onboard": ("--cloud", "off", "--duration", "30"),
-    "outage": ("--link", f"latency=0.05,outage={OUTAGE[0]:g}+{OUTAGE[1] - OUTAGE[0]:g}"),
+    # the outage from a fault plan (the link spec's outage= is the same window, unit-tested)
+    "outage": ("--faults", "{outage_plan}"),
     "tamper": ("--link", "latency=0.05,tamper=1", "--duration", "30"),
     "lossy-process": ("--link", LOSSY, "--duration", "60", "--exec", "process"),
     "lossy-co": ("--link", LOSSY, "--duration", "60"),
@@ -54,8 +55,11 @@ def _run(out: Path, extra: tuple[str, ...]) -> dict[str, Any]:
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, Any]]:
     base = tmp_path_factory.mktemp("cloud")
+    plan = base / "outage.toml"
+    plan.write_text(f'[[faults]]\nkind = "link_outage"\nstart = {OUTAGE[0]}\nend = {OUTAGE[1]}\n')
+    argv = {k: tuple(a.format(outage_plan=plan) for a in v) for k, v in RUNS.items()}
     with ThreadPoolExecutor(max_workers=PARALLEL_RUNS) as pool:
-        found = pool.map(lambda name: _run(base / name, RUNS[name]), RUNS)
+        found = pool.map(lambda name: _run(base / name, argv[name]), RUNS)
         return dict(zip(RUNS, found, strict=True))
 
 

@@ -9,7 +9,9 @@ import time
 import pytest
 
 from bench.cloud_link.model import LinkConfig, LinkConfigError, parse_link
-from bench.cloud_link.services import EXCHANGES, cloud_services
+from bench.cloud_link.services import EXCHANGES, CloudServiceError, cloud_services
+from bench.scenarios.urban import link_config
+from canloop.faults import FaultPlan, FaultPlanError
 from ecu_firmware.epc.cloud_client import CloudClient
 from ecu_firmware.epc.cloud_plan import (
     CloudConfig,
@@ -19,6 +21,7 @@ from ecu_firmware.epc.cloud_plan import (
     accept_plan,
     plan_request,
 )
+from tests.nodes import run_cli
 
 MAP = CloudMap(
     {"length": 600.0, "speed_limit": 15.0},
@@ -87,7 +90,7 @@ def wait_until(client: CloudClient, now: float, *, wall: float = 60.0):
 
 
 def test_virtual_time_the_reply_reaches_the_car_after_the_links_delays(tmp_path):
-    with cloud_services(tmp_path, link="latency=0.3", seed=1, virtual=True) as cloud:
+    with cloud_services(tmp_path, link=parse_link("latency=0.3"), virtual=True) as cloud:
         key = bytes.fromhex(cloud.key_file.read_text())
         client = CloudClient(cloud.url, virtual=True)
         client.send(request_body(10.0), 10.0)
@@ -102,7 +105,7 @@ def test_virtual_time_the_reply_reaches_the_car_after_the_links_delays(tmp_path)
 
 
 def test_a_lost_request_is_given_up_after_the_timeout(tmp_path):
-    with cloud_services(tmp_path, link="outage=0+50", seed=1, virtual=True) as cloud:
+    with cloud_services(tmp_path, link=parse_link("outage=0+50"), virtual=True) as cloud:
         client = CloudClient(cloud.url, virtual=True, timeout=5.0)
         client.send(request_body(10.0), 10.0)
         assert client.poll(14.9) is None and client.busy(14.9)
@@ -111,7 +114,7 @@ def test_a_lost_request_is_given_up_after_the_timeout(tmp_path):
 
 
 def test_a_plan_altered_on_the_way_is_refused(tmp_path):
-    with cloud_services(tmp_path, link="latency=0.05,tamper=1", seed=1, virtual=True) as cloud:
+    with cloud_services(tmp_path, link=parse_link("latency=0.05,tamper=1"), virtual=True) as cloud:
         key = bytes.fromhex(cloud.key_file.read_text())
         client = CloudClient(cloud.url, virtual=True)
         client.send(request_body(0.0), 0.0)
@@ -122,7 +125,7 @@ def test_a_plan_altered_on_the_way_is_refused(tmp_path):
 
 
 def test_a_bad_request_is_answered_with_the_planners_error(tmp_path):
-    with cloud_services(tmp_path, link="", seed=1, virtual=True) as cloud:
+    with cloud_services(tmp_path, link=parse_link(""), virtual=True) as cloud:
         client = CloudClient(cloud.url, virtual=True)
         client.send(b'{"route": {"length": -1}}', 0.0)
         reply = client.poll(1.0)
@@ -131,7 +134,7 @@ def test_a_bad_request_is_answered_with_the_planners_error(tmp_path):
 
 
 def test_real_time_the_link_really_waits(tmp_path):
-    with cloud_services(tmp_path, link="latency=0.3", seed=1, virtual=False) as cloud:
+    with cloud_services(tmp_path, link=parse_link("latency=0.3"), virtual=False) as cloud:
         client = CloudClient(cloud.url, virtual=False, timeout=30.0)
         started = time.monotonic()
         client.send(request_body(0.0), 0.0)
@@ -148,3 +151,56 @@ def test_an_unreachable_planner_is_a_lost_exchange_not_an_error():
     client.send(request_body(0.0), 0.0)
     assert client.poll(1.0) is None and client.busy(1.0)
     assert not client.busy(5.0) and client.stats() == {"sent": 1, "lost": 1, "unreachable": 1}
+
+
+# -- link faults in a fault plan ------------------------------------------------------------
+LINK_PLAN = {
+    "faults": [
+        {"kind": "link_outage", "start": 100.0, "end": 130.0},
+        {"kind": "link_delay", "start": 10.0, "end": 20.0, "params": {"seconds": 0.5}},
+        {"kind": "link_loss", "start": 40.0, "end": 50.0, "params": {"probability": 1.0}},
+    ]
+}
+
+
+def test_a_fault_plans_link_faults_act_in_their_windows(matrix):
+    plan = FaultPlan.from_dict(LINK_PLAN, matrix)
+    assert [f.kind for f in plan.link_faults] == ["link_outage", "link_delay", "link_loss"]
+    assert plan.frame_faults("EPC", matrix) == () and plan.node_faults("EPC") == ()
+    link = link_config({"link": "latency=0.1", "seed": "3"}, plan)
+    assert link.fate(0, 0, 5.0) == pytest.approx(0.1)
+    assert link.fate(1, 0, 15.0) == pytest.approx(0.6)  # 0.5 s more
+    assert link.fate(2, 1, 45.0) is None and link.fate(3, 0, 115.0) is None
+    assert link.fate(4, 0, 130.0) == pytest.approx(0.1)
+    assert LinkConfig.from_json(link.to_json()) == link  # what the proxy process is given
+
+
+@pytest.mark.parametrize(
+    ("fault", "message"),
+    [
+        ({"kind": "link_outage", "node": "EPC"}, "a link fault takes no message, id or node"),
+        ({"kind": "link_loss", "params": {"probability": 2}}, r"probability must be in \(0, 1\]"),
+        ({"kind": "link_delay"}, "params.seconds is required"),
+    ],
+)
+def test_a_bad_link_fault_names_the_entry(matrix, fault, message):
+    with pytest.raises(FaultPlanError, match=message):
+        FaultPlan.from_dict({"faults": [fault]}, matrix)
+
+
+def test_link_faults_run_on_the_scenario_time_base(matrix):
+    plan = {"time_base": "node", "faults": [{"kind": "link_outage"}]}
+    with pytest.raises(FaultPlanError, match="scenario time base"):
+        FaultPlan.from_dict(plan, matrix)
+
+
+def test_link_faults_without_a_cloud_link_are_refused(matrix, tmp_path):
+    plan = FaultPlan.from_dict(LINK_PLAN, matrix)
+    with pytest.raises(CloudServiceError, match="need the cloud link"):
+        link_config({"cloud": "off"}, plan)
+    path = tmp_path / "link.json"
+    path.write_text(json.dumps(LINK_PLAN))
+    result = run_cli("run", "catchup", "--faults", str(path), "--out", str(tmp_path / "r"))
+    assert result.returncode == 2
+    assert "link faults, but scenario 'catchup' has no cloud link" in result.stderr
+    assert not (tmp_path / "r").exists()

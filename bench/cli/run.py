@@ -22,6 +22,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from bench.cloud_link.services import CloudServiceError
 from bench.faults import check_nodes, with_faults
 from bench.harness.co_scheduled import EXECUTIONS, CoScheduledError, check_plan
 from bench.harness.run import TRACES_DIR, check_virtual_time, new_run_dir
@@ -182,6 +183,11 @@ def run(args: argparse.Namespace) -> int:
             check_nodes(plan, processes)
             if args.execution == "co-scheduled":
                 check_plan(plan, args.faults)
+            if plan.link_faults and scenario.services is None:
+                raise ValueError(
+                    f"--faults {args.faults}: link faults, but scenario {scenario.name!r} has "
+                    "no cloud link"
+                )
         if args.clock == "virtual" or spec.is_virtual_time:
             check_virtual_time(spec, tuple(args.without))
         elif args.execution == "co-scheduled":
@@ -220,9 +226,11 @@ def run(args: argparse.Namespace) -> int:
             trace_name=f"trace.{args.trace_format}",
             progress=_progress,
             execution=args.execution,
+            faults=plan,
         )
-    except (BusSpecError, CoScheduledError) as exc:  # the bus cannot be opened, is in use,
-        # or the run needs what co-scheduling cannot do (node faults)
+    except (BusSpecError, CoScheduledError, CloudServiceError) as exc:
+        # the bus cannot be opened or is in use, the run needs what co-scheduling cannot do
+        # (node faults), the cloud services did not come up, or link faults without a link
         with contextlib.suppress(OSError):
             out.rmdir()  # nothing ran: leave no empty run folder behind (kept if not empty)
         print(f"canloop run: {exc}", file=sys.stderr)

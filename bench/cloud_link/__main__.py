@@ -7,7 +7,7 @@ import asyncio
 import sys
 from pathlib import Path
 
-from bench.cloud_link.model import LinkConfigError, parse_link
+from bench.cloud_link.model import LinkConfig, LinkConfigError, parse_link
 from bench.cloud_link.proxy import LinkState, application
 from canloop.lifeline import die_with_parent
 from cloud.service import serve_app
@@ -18,6 +18,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--upstream", required=True, help="the planner's URL")
     parser.add_argument("--link", default="", help="latency=S,jitter=S,loss=P,outage=T+D,tamper=1")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--config", type=Path, default=None, help="the whole link as JSON (instead of --link)"
+    )
     parser.add_argument("--clock", choices=("real", "virtual"), default="real")
     parser.add_argument("--host", default="127.0.0.1")
     parser.add_argument("--port", type=int, default=0)
@@ -26,8 +29,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     die_with_parent()  # started by a bench run: ends with it
     try:
-        config = parse_link(args.link, args.seed)
-    except LinkConfigError as exc:
+        if args.config is not None:
+            config = LinkConfig.from_json(args.config.read_text())
+        else:
+            config = parse_link(args.link, args.seed)
+    except (LinkConfigError, OSError, ValueError, KeyError, TypeError) as exc:
         print(f"bench.cloud_link: {exc}", file=sys.stderr)
         return 2
     state = LinkState(config, args.upstream, args.log, virtual=args.clock == "virtual")

@@ -3,9 +3,11 @@
 Each message (the request of exchange ``index``, or its reply) meets, in order: an outage
 (a window of run time in which nothing passes), loss (with probability ``loss``), and a
 one-way delay of ``latency`` plus normal jitter of standard deviation ``jitter`` (never
-below zero). The draws of a message come from its own generator, seeded by (seed, index,
-direction), so a message's fate does not depend on how many came before it or on the host:
-a virtual-time run sees the same link every time.
+below zero). A fault plan's link faults (``canloop.faults.plan``: link_outage, link_delay,
+link_loss) add windows: an outage, extra delay, or a higher loss while they last. The draws
+of a message come from its own generator, seeded by (seed, index, direction), so a
+message's fate does not depend on how many came before it or on the host: a virtual-time
+run sees the same link every time.
 
 Loss here is of whole application messages. On a real cellular link TCP retransmits lost
 packets, so what the application sees is a late reply or, after the client's timeout, none;
@@ -15,8 +17,10 @@ makes it do here.
 
 from __future__ import annotations
 
+import json
 import math
-from dataclasses import dataclass
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -28,6 +32,16 @@ class LinkConfigError(ValueError):
 
 
 @dataclass(frozen=True)
+class LinkWindow:
+    """A fault plan's link fault: ``kind`` (outage, delay, loss) over [start, end)."""
+
+    kind: str
+    start: float
+    end: float
+    value: float = 0.0  # delay: seconds more each way; loss: probability
+
+
+@dataclass(frozen=True)
 class LinkConfig:
     latency: float = 0.05  # s one way (a good LTE link: ~50 ms)
     jitter: float = 0.0  # s, standard deviation
@@ -35,16 +49,42 @@ class LinkConfig:
     outages: tuple[tuple[float, float], ...] = ()  # (start, end) in run time
     seed: int = 1
     tamper: bool = False  # a man in the middle alters every plan (the EPC must refuse it)
+    windows: tuple[LinkWindow, ...] = ()  # a fault plan's link faults
 
     def fate(self, index: int, direction: int, sent: float) -> float | None:
         """The message's one-way delay (s), or None when the link loses it."""
-        if any(start <= sent < end for start, end in self.outages):
+        active = [w for w in self.windows if w.start <= sent < w.end]
+        if any(start <= sent < end for start, end in self.outages) or any(
+            w.kind == "outage" for w in active
+        ):
             return None
         rng = np.random.default_rng([self.seed, index, direction])
         lost, noise = rng.random(), rng.standard_normal()
-        if lost < self.loss:
+        loss = max([self.loss, *(w.value for w in active if w.kind == "loss")])
+        if lost < loss:
             return None
-        return max(0.0, self.latency + self.jitter * float(noise))
+        extra = sum(w.value for w in active if w.kind == "delay")
+        return max(0.0, self.latency + self.jitter * float(noise)) + extra
+
+    def with_faults(self, faults: Iterable[tuple[str, float, float, float]]) -> LinkConfig:
+        """With a fault plan's link faults, given as (kind, start, end, value)."""
+        return replace(self, windows=self.windows + tuple(LinkWindow(*f) for f in faults))
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self))
+
+    @classmethod
+    def from_json(cls, text: str) -> LinkConfig:
+        raw = json.loads(text)
+        return cls(
+            latency=raw["latency"],
+            jitter=raw["jitter"],
+            loss=raw["loss"],
+            outages=tuple((a, b) for a, b in raw["outages"]),
+            seed=raw["seed"],
+            tamper=raw["tamper"],
+            windows=tuple(LinkWindow(**w) for w in raw["windows"]),
+        )
 
     def describe(self) -> str:
         outages = ",".join(f"outage={a:g}+{b - a:g}" for a, b in self.outages)
@@ -88,4 +128,11 @@ def parse_link(text: str, seed: int = 1) -> LinkConfig:
     tamper = values.pop("tamper", 0.0)
     if tamper not in (0.0, 1.0):
         raise LinkConfigError(f"--link {text!r}: tamper={tamper:g}: want 0 or 1")
-    return LinkConfig(outages=tuple(sorted(outages)), seed=seed, tamper=bool(tamper), **values)
+    return LinkConfig(
+        latency=values.get("latency", LinkConfig.latency),
+        jitter=values.get("jitter", LinkConfig.jitter),
+        loss=values.get("loss", LinkConfig.loss),
+        outages=tuple(sorted(outages)),
+        seed=seed,
+        tamper=bool(tamper),
+    )

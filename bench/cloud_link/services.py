@@ -5,8 +5,9 @@ processes of their own (the cloud is another machine; the link, the network betw
 names its URL), hands the EPC the link's URL and the plan key, and stops both at the end.
 The key is made for the run (32 random bytes, ``cloud/plan.key``, mode 0600): it is the
 secret the planner signs with and the EPC checks with, and it protects nothing after the
-run. The link's log is ``cloud/exchanges.jsonl``; the services' own output is
-``cloud/planner.log`` and ``cloud/link.log``.
+run. The link (``cloud/link.json``, its spec and any fault plan's link faults) logs every
+exchange to ``cloud/exchanges.jsonl``; the services' own output is ``cloud/planner.log``
+and ``cloud/link.log``.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from bench.cloud_link.model import LinkConfig
 from canloop.lifeline import child_environment
 
 READY_TIMEOUT = 30.0  # s for a service to listen (imports of numpy and aiohttp: ~1 s)
@@ -71,9 +73,7 @@ def _stop(process: subprocess.Popen[bytes]) -> None:
 
 
 @contextlib.contextmanager
-def cloud_services(
-    run_dir: Path, *, link: str, seed: int, virtual: bool
-) -> Iterator[CloudEndpoints]:
+def cloud_services(run_dir: Path, *, link: LinkConfig, virtual: bool) -> Iterator[CloudEndpoints]:
     folder = run_dir / "cloud"
     folder.mkdir(parents=True, exist_ok=True)
     key_file = folder / "plan.key"
@@ -92,10 +92,11 @@ def cloud_services(
         )  # fmt: skip
         planner = _wait_ready(processes[-1], planner_ready, planner_log, "the cloud planner")
         link_log, link_ready = folder / "link.log", folder / "link.url"
+        config = folder / "link.json"
+        config.write_text(link.to_json())
         argv = [sys.executable, "-m", "bench.cloud_link", "--upstream", planner,
-                "--link", link, "--seed", str(seed), "--clock",
-                "virtual" if virtual else "real", "--ready-file", str(link_ready),
-                "--log", str(folder / EXCHANGES)]  # fmt: skip
+                "--config", str(config), "--clock", "virtual" if virtual else "real",
+                "--ready-file", str(link_ready), "--log", str(folder / EXCHANGES)]  # fmt: skip
         processes.append(_start(argv, link_log))
         url = _wait_ready(processes[-1], link_ready, link_log, "the cloud link")
         yield CloudEndpoints(url, key_file, folder)

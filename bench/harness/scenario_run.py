@@ -20,6 +20,7 @@ from bench.scenarios.base import RunContext, Scenario, ServiceContext, Verdicts
 from canloop.busspec import parse_bus_spec
 from canloop.com.matrix import Matrix
 from canloop.com.rx import Receiver
+from canloop.faults import FaultPlan
 
 FINISHED_IN_TIME = "finished before the max run time"
 
@@ -89,16 +90,18 @@ def run_scenario(
     trace_name: str = "trace.log",
     progress: Callable[[float, Receiver], None] | None = None,
     execution: str = "process",
+    faults: FaultPlan | None = None,
 ) -> JudgedRun:
     """Run ``scenario`` (already configured) into the existing folder ``out`` and judge it;
-    its services (if it has any) run around the bench run."""
+    its services (if it has any) run around the bench run. ``faults``: the run's fault plan,
+    already given to the nodes it concerns; the services take its link faults."""
     run_time = scenario.run_time if duration is None else duration
     virtual = clock == "virtual" or parse_bus_spec(bus_spec).is_virtual_time
     with contextlib.ExitStack() as stack:
         processes = scenario.without(set(without))
         if scenario.services is not None:
             extra = stack.enter_context(
-                scenario.services(ServiceContext(out, scenario.values, virtual))
+                scenario.services(ServiceContext(out, scenario.values, virtual, faults))
             )
             processes = tuple(replace(p, args=(*p.args, *extra.get(p.name, ()))) for p in processes)
         result = run_bench(

@@ -20,6 +20,7 @@ from typing import Any
 from bench.analysis.run_context import RunContext, Verdicts
 from bench.scenarios.processes import ProcessSpec
 from canloop.com.rx import Receiver
+from canloop.faults import FaultPlan
 
 __all__ = ["RunContext", "Scenario", "ScenarioOption", "ScenarioOptionError", "Verdicts"]
 
@@ -65,6 +66,7 @@ class ServiceContext:
     run_dir: Path
     values: Mapping[str, str]  # the scenario's option values
     virtual: bool
+    faults: FaultPlan | None = None  # the run's fault plan (its link faults are services')
 
 
 #: Starts what a run needs beside its nodes (the cloud planner and its link), and yields

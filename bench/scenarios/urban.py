@@ -25,14 +25,15 @@ from typing import Any
 from bench.analysis.metrics import solve_time_from_stats
 from bench.analysis.report_urban import plan_signal_timelines, urban_report
 from bench.analysis.urban_metrics import URBAN_MESSAGES, urban_metrics, urban_series
-from bench.cloud_link.model import parse_link
-from bench.cloud_link.services import cloud_services
+from bench.cloud_link.model import LinkConfig, parse_link
+from bench.cloud_link.services import CloudServiceError, cloud_services
 from bench.env.urban import DATA_DIR, EGO_START_STATION, SPEED_LIMIT, EgoRoute, ego_route
 from bench.env.urban.cloud_map import write_cloud_map
 from bench.env.urban.config import parse_signals
 from bench.scenarios.base import SERVICES, RunContext, Scenario, ScenarioOption, ServiceContext
 from bench.scenarios.processes import ProcessSpec
 from canloop.com.rx import Receiver
+from canloop.faults import FaultPlan
 
 SEED = 1
 CONTROLLERS = ("eco", "baseline")  # ecu_firmware.mab.app.CONTROLLERS
@@ -56,19 +57,33 @@ def check_signals(spec: str) -> None:
     parse_signals(spec, DATA_DIR)
 
 
+def link_config(values: Mapping[str, str], faults: FaultPlan | None) -> LinkConfig:
+    """The cloud link of a run: ``--link`` with the fault plan's link faults on top."""
+    config = parse_link(values.get("link", ""), int(values.get("seed", SEED)))
+    link_faults = faults.link_faults if faults is not None else ()
+    if link_faults and values.get("cloud", "on") != "on":
+        raise CloudServiceError(
+            f"{faults.source if faults else ''}: link faults need the cloud link (--cloud on)"
+        )
+    windows = [
+        (f.kind.removeprefix("link_"), f.start, f.end,
+         float(f.params.get("seconds", f.params.get("probability", 0.0))))
+        for f in link_faults
+    ]  # fmt: skip
+    return config.with_faults(windows)
+
+
 @contextlib.contextmanager
 def cloud(context: ServiceContext) -> Iterator[Mapping[str, tuple[str, ...]]]:
     """With ``--cloud on``: the planner and the link before it for this run, and the EPC's
     arguments to reach them (bench.cloud_link.services); the map it carries is written
-    for the run's signals."""
+    for the run's signals and traffic."""
     values = context.values
+    link = link_config(values, context.faults)
     if values.get("cloud", "on") != "on":
         yield {}
         return
-    seed = int(values.get("seed", SEED))
-    with cloud_services(
-        context.run_dir, link=values.get("link", ""), seed=seed, virtual=context.virtual
-    ) as endpoints:
+    with cloud_services(context.run_dir, link=link, virtual=context.virtual) as endpoints:
         cloud_map = write_cloud_map(
             endpoints.folder / "map.json",
             route(),

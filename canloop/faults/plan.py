@@ -19,7 +19,7 @@ A plan is a JSON or TOML file (``--faults FILE`` on every node process, written 
     end = 25.0
     params = { every = 3 }   # or { probability = 0.2 }
 
-Three families, each applied where it happens on a real bench (the kinds and their
+Four families, each applied where it happens on a real bench (the kinds and their
 ``params`` are listed in :data:`KINDS`):
 
 - **frame faults**, applied by the sending node's bus wrapper (:mod:`canloop.faults.bus`) —
@@ -31,7 +31,11 @@ Three families, each applied where it happens on a real bench (the kinds and the
 - **node faults**, applied by the bench's supervisor (:mod:`bench.harness.supervisor`): kill, hang
   (SIGSTOP until ``end``, then SIGCONT), restart (kill at ``start``, start again at ``end``);
 - **attacks**, run by an attacker process on the bus (:mod:`bench.faults.attackers`): spoof,
-  replay_attack, babble (a babbling idiot at a top-priority identifier), error_frames.
+  replay_attack, babble (a babbling idiot at a top-priority identifier), error_frames;
+- **link faults**, applied by the bench's emulated cellular link between the EPC and the
+  cloud planner (:mod:`bench.cloud_link.model`): link_outage (nothing passes), link_delay
+  (``seconds`` more each way), link_loss (each message lost with ``probability``); on the
+  scenario time base, with no message or node.
 
 Every mistake is a :class:`FaultPlanError` naming the file and the entry.
 """
@@ -65,6 +69,7 @@ FRAME_KINDS = frozenset(
 )
 NODE_KINDS = frozenset({"kill", "hang", "restart"})
 ATTACK_KINDS = frozenset({"spoof", "replay_attack", "babble", "error_frames"})
+LINK_KINDS = frozenset({"link_outage", "link_delay", "link_loss"})
 
 #: kind -> {param: (type, required)}; the params each kind accepts.
 KINDS: Mapping[str, Mapping[str, tuple[type | tuple[type, ...], bool]]] = {
@@ -90,6 +95,9 @@ KINDS: Mapping[str, Mapping[str, tuple[type | tuple[type, ...], bool]]] = {
     "replay_attack": {"age": ((int, float), False), "trace": (str, False)},
     "babble": {"id": ((int, str), False), "rate": ((int, float), False)},
     "error_frames": {"rate": ((int, float), False)},
+    "link_outage": {},
+    "link_delay": {"seconds": ((int, float), True)},
+    "link_loss": {"probability": ((int, float), True)},
 }
 #: Kinds that need one message of the DBC (they decode or encode its signals).
 NEEDS_MESSAGE = frozenset({"crc", "counter", "freeze", "set", "spoof", "replay_attack"})
@@ -174,6 +182,12 @@ class FaultPlan:
             _parse_fault(i, entry, matrix, f"{source}: faults[{i}]")
             for i, entry in enumerate(entries)
         )
+        link = [f for f in faults if f.kind in LINK_KINDS]
+        if link and time_base != "scenario":
+            raise FaultPlanError(
+                f"{source}: faults[{link[0].index}] ({link[0].kind}): the link runs on the "
+                'scenario time base (time_base = "scenario")'
+            )
         return cls(faults, seed, time_base, source, dict(data))
 
     def write(self, path: Path) -> Path:
@@ -201,6 +215,11 @@ class FaultPlan:
     @property
     def attacks(self) -> tuple[Fault, ...]:
         return tuple(f for f in self.faults if f.kind in ATTACK_KINDS)
+
+    @property
+    def link_faults(self) -> tuple[Fault, ...]:
+        """Faults of the cloud link (bench.cloud_link), not of any CAN node."""
+        return tuple(f for f in self.faults if f.kind in LINK_KINDS)
 
     @property
     def babbles(self) -> tuple[Fault, ...]:
@@ -256,6 +275,8 @@ def _parse_fault(index: int, entry: object, matrix: Matrix, where: str) -> Fault
         raise FaultPlanError(f"{where}: direction {direction!r}: 'tx' or 'rx'")
     spec, frame_id = _target(entry, matrix, where)
     node = entry.get("node")
+    if kind in LINK_KINDS and (spec is not None or frame_id is not None or node is not None):
+        raise FaultPlanError(f"{where}: a link fault takes no message, id or node")
     if node is not None and node not in matrix.nodes:
         raise FaultPlanError(f"{where}: no node {node!r} in the DBC (nodes: {matrix.nodes})")
     if kind in NEEDS_NODE and node is None:
@@ -344,6 +365,10 @@ def _check_values(
 
     for name in ("seconds", "age", "rate", "every", "copies", "flips", "step"):
         positive(name)
+    if kind == "link_loss" and not 0.0 < params["probability"] <= 1.0:
+        raise FaultPlanError(
+            f"{where}: params.probability must be in (0, 1], got {params['probability']!r}"
+        )
     if kind == "drop":
         if "probability" in params and "every" in params:
             raise FaultPlanError(f"{where}: give probability or every, not both")
