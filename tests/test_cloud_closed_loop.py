@@ -6,6 +6,8 @@ planner and the emulated link as real processes, and the link's faults.
 - a 30 s outage mid-route: no criterion broken, the fallback to the on-board eco cruise in
   the trace (EPC_CloudPlan Valid 0, State stale) and in the metrics, plans again after it;
 - a man in the middle: every plan refused (State rejected), never tracked;
+- a published signal plan that the controller does not keep (events:sample): the live SPaT
+  corrects the EPC's map and the plan is asked for again;
 - a lossy, jittery link: process mode and co-scheduled give the same trace byte for byte
   (the link follows the virtual clock, not the host's).
 """
@@ -33,6 +35,8 @@ RUNS: dict[str, tuple[str, ...]] = {
     # the outage from a fault plan (the link spec's outage= is the same window, unit-tested)
     "outage": ("--faults", "{outage_plan}"),
     "tamper": ("--link", "latency=0.05,tamper=1", "--duration", "30"),
+    # the EPC's map has the published plan, the controller plays its event log
+    "published": ("--signals", "events:sample", "--published", "plan", "--duration", "120"),
     "lossy-process": ("--link", LOSSY, "--duration", "60", "--exec", "process"),
     "lossy-co": ("--link", LOSSY, "--duration", "60"),
 }
@@ -131,6 +135,19 @@ def test_plans_altered_on_the_way_are_never_tracked(runs):
     cloud = summary["nodes"]["EPC"]["stats"]["app"]["cloud"]
     assert cloud["plans"] == 0 and cloud["rejected"] >= 1
     assert all(e.get("tampered") for e in _exchanges(summary) if e.get("status") == 200)
+
+
+def test_a_spat_that_disagrees_with_the_map_corrects_it_and_replans(runs):
+    summary = runs["published"]
+    assert _ok(summary), summary["_stderr"]
+    cloud = summary["nodes"]["EPC"]["stats"]["app"]["cloud"]
+    print(f"published plan against the replayed controller: {cloud}")
+    assert cloud["spat_corrections"] >= 1 and cloud["requests"].get("spat", 0) >= 1
+    assert cloud["rejected"] == 0
+    for name in ("no red-light violation", "no collision",
+                 "gap above d_min - 0.5 m behind moving traffic"):  # fmt: skip
+        assert summary["criteria"][name]["passed"], (name, summary["criteria"][name])
+    assert summary["metrics"]["cloud_plan_share"] > 0.9
 
 
 def test_a_lossy_link_gives_the_same_bytes_in_both_executions(runs):

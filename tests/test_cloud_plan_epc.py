@@ -7,6 +7,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cloud.planner.request import parse
+from ecu_firmware.epc.cloud_client import Reply
 from ecu_firmware.epc.cloud_plan import (
     CloudConfig,
     CloudMap,
@@ -27,7 +29,10 @@ from ecu_firmware.epc.cloud_plan import (
     plan_request,
     replan_reason,
     sign,
+    spat_corrected,
 )
+from ecu_firmware.epc.cloud_session import CloudSession
+from ecu_firmware.epc.spat import MovementEvent, SignalState
 
 KEY = bytes(range(32))
 CONFIG = CloudConfig()
@@ -196,3 +201,76 @@ def test_a_bad_map_names_the_file(tmp_path):
 def test_nothing_here_is_nan():
     plan = make_plan([0, 20], [0, 2], [0, 20])
     assert all(math.isfinite(x) for x in ghost(plan, 1.0))
+
+
+# -- the live SPaT against the map ----------------------------------------------------------
+SIGNAL = Signal(1, 300.0, ((0.0, 30.0), (60.0, 90.0), (120.0, 150.0)))
+
+
+def test_a_spat_that_agrees_with_the_map_changes_nothing():
+    # green now until 29.6 s (rounding, age), the next from 60.4 to 90: within 1 s
+    assert spat_corrected(SIGNAL, [(None, 29.6), (60.4, 90.0)], CONFIG) is None
+    assert spat_corrected(SIGNAL, [(60.0, None)], CONFIG) is None  # its end unknown
+
+
+def test_a_later_green_moves_the_maps_window():
+    corrected = spat_corrected(SIGNAL, [(65.0, 95.0)], CONFIG)
+    assert corrected is not None
+    assert corrected.greens == ((0.0, 30.0), (65.0, 95.0), (120.0, 150.0))
+    # a green that ends early, seen while it lasts: the start stays the map's
+    shorter = spat_corrected(SIGNAL, [(None, 80.0)], CONFIG)
+    assert shorter is not None and shorter.greens[1] == (60.0, 80.0)
+
+
+def test_a_green_where_the_map_has_red_is_added():
+    corrected = spat_corrected(SIGNAL, [(35.0, 50.0)], CONFIG)
+    assert corrected is not None and (35.0, 50.0) in corrected.greens
+    assert spat_corrected(SIGNAL, [(35.0, None)], CONFIG) is None  # too little known
+
+
+class _Planner:
+    """A client whose planner answers every request at once with one signed plan."""
+
+    def __init__(self) -> None:
+        self.bodies: list[bytes] = []
+        self._reply: Reply | None = None
+
+    def busy(self, now: float) -> bool:
+        return False
+
+    def poll(self, now: float) -> Reply | None:
+        reply, self._reply = self._reply, None
+        return reply
+
+    def send(self, body: bytes, now: float) -> None:
+        self.bodies.append(body)
+        plan = reply_body([[0, now, 5.0], [600, now + 120, 5.0]], valid_from=now)
+        self._reply = Reply(200, plan, sign(plan, KEY), now)
+
+    def stats(self) -> dict[str, int]:
+        return {}
+
+
+def test_the_session_asks_again_with_the_spats_green():
+    client = _Planner()
+    cloud_map = CloudMap({"length": 600.0, "speed_limit": 15.0}, (SIGNAL,))
+    config = CloudConfig(queue_clearance=0.0)
+    session = CloudSession(cloud_map, KEY, client, config)  # type: ignore[arg-type]
+    session.step(10.0, 0.0, 5.0)  # no plan: asks
+    assert session.step(10.1, 0.5, 5.0).valid  # the plan arrived: tracked
+    # red now for 55 s, then green for 30 s: the map said green from 60 to 90
+    spat = [
+        MovementEvent(SignalState.RED, 1, 290.0, 55.0, 55.0, 55.0),
+        MovementEvent(SignalState.GREEN, 1, 290.0, 85.0, 85.0, 85.0),
+        MovementEvent(SignalState.YELLOW, 1, 290.0, 88.0, 88.0, 88.0),
+    ]
+    session.step(16.0, 30.0, 5.0, spat)
+    assert session.counts["spat_corrections"] == 1
+    assert session.reasons == {"no": 1, "spat": 1} and len(client.bodies) == 2
+    sent = json.loads(client.bodies[-1])["signals"][0]["greens"]
+    assert sent == [[0.0, 14.0], [55.0, 85.0], [104.0, 134.0]]  # from 71 to 101 s, run time
+    assert session.step(16.1, 0.5, 5.0).valid  # the new plan taken up
+    aged = [replace(e, age=5.0) for e in spat]  # the same SPaT, 5 s on: the map agrees now
+    session.step(21.0, 25.0, 5.0, aged)  # on the new plan's ghost: no deviation
+    assert session.counts["spat_corrections"] == 1 and len(client.bodies) == 2
+    assert session.counts["rejected"] == 0

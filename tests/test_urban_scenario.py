@@ -236,6 +236,7 @@ def test_options_become_process_arguments() -> None:
         "signals": "plan",
         "traffic": "1",
         "cloud": "on",
+        "published": "same",
         "link": "latency=0.05",
     }
     off = SCENARIOS["urban"].configure({"cloud": "off", "link": "latency=0.3,loss=0.05"})
@@ -248,6 +249,8 @@ def test_a_bad_link_or_traffic_option_is_refused() -> None:
         SCENARIOS["urban"].configure({"link": "loss=2"})
     with pytest.raises(ScenarioOptionError, match="--traffic 'lots'"):
         SCENARIOS["urban"].configure({"traffic": "lots"})
+    with pytest.raises(ScenarioOptionError, match="--published 'events:/nowhere.csv'"):
+        SCENARIOS["urban"].configure({"published": "events:/nowhere.csv"})
 
 
 def test_catchup_is_unchanged_by_default() -> None:

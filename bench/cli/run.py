@@ -122,6 +122,8 @@ SCENARIO_OPTIONS = {
     "the on-board eco cruise alone",
     "link": "urban, with --cloud on: the emulated cellular link, "
     "latency=S,jitter=S,loss=P,outage=START+DURATION (run time; default latency=0.05)",
+    "published": "urban, with --cloud on: the signal timing on the EPC's map: same (default, "
+    "the ENV's --signals) | plan | events:FILE",
     "param": "catalogue cases: NAME=VALUE, a parameter the case declares (repeatable)",
     "lead-speed": "catchup: the front vehicle's speed, m/s (default 20)",
     "gap": "catchup: the initial gap, m (default 220)",

@@ -84,10 +84,11 @@ def cloud(context: ServiceContext) -> Iterator[Mapping[str, tuple[str, ...]]]:
         yield {}
         return
     with cloud_services(context.run_dir, link=link, virtual=context.virtual) as endpoints:
+        published = values.get("published", "same")
         cloud_map = write_cloud_map(
             endpoints.folder / "map.json",
             route(),
-            values.get("signals", "plan"),
+            values.get("signals", "plan") if published == "same" else published,
             MAX_RUN_TIME,
             float(values.get("traffic", "1")),
         )
@@ -95,6 +96,12 @@ def cloud(context: ServiceContext) -> Iterator[Mapping[str, tuple[str, ...]]]:
             "EPC": ("--cloud-url", endpoints.url, "--cloud-map", str(cloud_map),
                     "--cloud-key", str(endpoints.key_file)),
         }  # fmt: skip
+
+
+def check_published(spec: str) -> None:
+    """``--published``: same, or a signal source as ``--signals`` takes."""
+    if spec != "same":
+        check_signals(spec)
 
 
 def route_end_reached(rx: Receiver) -> bool:
@@ -224,6 +231,16 @@ URBAN = Scenario(
             "on (default, as the paper's bench): the EPC tracks the cloud planner's long-term "
             "plan over the emulated link; off: the on-board eco cruise alone",
             choices=("on", "off"),
+        ),
+        ScenarioOption(
+            "published",
+            SERVICES,
+            "",
+            "same",
+            "the signal timing on the EPC's map: same (the ENV's --signals) | plan | "
+            "events:FILE (a published plan that the controller does not keep: the live SPaT "
+            "corrects the map)",
+            check=check_published,
         ),
         ScenarioOption(
             "link",

@@ -276,7 +276,9 @@ class EpcApp:
         )
         cloud = CLOUD_OFF
         if self.cloud is not None:
-            cloud = self.cloud.step(decode_run_time(rx, now), decode_station(rx, now), ego)
+            cloud = self.cloud.step(
+                decode_run_time(rx, now), decode_station(rx, now), ego, inputs.spat
+            )
         return {
             **encode(replace(out, lead=lead, light=light), self.forecast_frames),
             **encode_cloud(cloud),

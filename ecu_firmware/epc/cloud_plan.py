@@ -19,7 +19,10 @@ ahead waits for the ghost. The MAB's MPC tracks that speed as its reference and 
 every constraint (gap, stop line, speed limit).
 
 **Replanning** (:func:`replan_reason`): no plan yet, the plan about to expire, or the car
-more than ``max_deviation`` metres from the ghost (traffic held it up or let it run).
+more than ``max_deviation`` metres from the ghost (traffic held it up or let it run); and a
+live SPaT of the next signal that disagrees with the map's greens by more than
+``spat_tolerance`` (an actuated controller, a changed plan): the map takes the SPaT's green
+(:func:`spat_corrected`) and the EPC asks again.
 
 **Falling back**: EPC_CloudPlan says Valid 0 with its state (waiting, stale, rejected) when
 there is no usable plan, and the MAB drives its own eco cruise; a plan past its validity is
@@ -33,7 +36,7 @@ import hmac
 import json
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import IntEnum
 from pathlib import Path
 from typing import Any
@@ -122,6 +125,7 @@ class CloudConfig:
     # 98.5): arriving at the green's start meets the queue's tail, later squeezes the
     # windows so that the plan must hurry between them.
     queue_clearance: float = 6.0
+    spat_tolerance: float = 1.0  # s a SPaT green may differ from the map's before it replans
 
 
 @dataclass(frozen=True)
@@ -139,6 +143,39 @@ class CloudPlan:
 
 class PlanRejectedError(ValueError):
     """A reply that is not a plan the EPC may use (the message says why)."""
+
+
+def spat_corrected(
+    signal: Signal, greens: list[tuple[float | None, float | None]], config: CloudConfig
+) -> Signal | None:
+    """The map's signal with the live SPaT's greens where they disagree, or None when they
+    agree. ``greens``: (start, end) in run time from the SPaT (start None: green already;
+    end None: its end unknown)."""
+    windows = list(signal.greens)
+    changed = False
+    for start, end in greens:
+        lo = start if start is not None else (end if end is not None else None)
+        if lo is None:
+            continue
+        hi = end if end is not None else lo + 1e-3
+        overlapping = [w for w in windows if w[0] < hi and w[1] > lo] or [
+            w for w in windows if w[0] <= lo <= w[1]
+        ]
+        if len(overlapping) == 1:
+            a, b = overlapping[0]
+            agrees = (start is None or abs(a - start) <= config.spat_tolerance) and (
+                end is None or abs(b - end) <= config.spat_tolerance
+            )
+            if agrees:
+                continue
+            new = (a if start is None else start, b if end is None else end)
+        else:  # the map has no green there, or several: the SPaT's window stands
+            if start is None or end is None:
+                continue  # too little known to draw a window
+            new = (start, end)
+        windows = sorted([w for w in windows if w not in overlapping] + [new])
+        changed = True
+    return replace(signal, greens=tuple(windows)) if changed else None
 
 
 def sign(body: bytes, key: bytes) -> str:

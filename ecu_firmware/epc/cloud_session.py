@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import json
 import logging
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 from ecu_firmware.epc.cloud_client import CloudClient, Reply
 from ecu_firmware.epc.cloud_plan import (
@@ -20,7 +21,9 @@ from ecu_firmware.epc.cloud_plan import (
     plan_reference,
     plan_request,
     replan_reason,
+    spat_corrected,
 )
+from ecu_firmware.epc.spat import MovementEvent, green_intervals
 
 log = logging.getLogger(__name__)
 
@@ -55,15 +58,22 @@ class CloudSession:
         self.plan_start = 0.0
         self.state = PlanState.WAITING
         self.last_sent = -float("inf")
-        self.counts = {"plans": 0, "rejected": 0, "errors": 0}
+        self.counts = {"plans": 0, "rejected": 0, "errors": 0, "spat_corrections": 0}
         self.reasons: dict[str, int] = {}
+        self._spat_changed = False
 
     def step(
-        self, run_time: float | None, station: float | None, speed: float | None
+        self,
+        run_time: float | None,
+        station: float | None,
+        speed: float | None,
+        spat: list[MovementEvent] | None = None,
     ) -> CloudOutput:
         if run_time is None or station is None or speed is None:
             return CloudOutput(False, state=self.state)  # before RUN, or no position
         self._take_up(self.client.poll(run_time), run_time)
+        if spat:
+            self._check_spat(spat, run_time)
         plan = self.plan
         if plan is not None and run_time >= plan.valid_until:
             self.plan, self.state = None, PlanState.STALE
@@ -102,6 +112,30 @@ class CloudSession:
         self.state = PlanState.TRACKING
         self.counts["plans"] += 1
 
+    def _check_spat(self, spat: list[MovementEvent], run_time: float) -> None:
+        """The next signal's live SPaT against the map: where its greens differ, the map
+        takes them and the plan is asked for again."""
+        ident = spat[0].intersection_id
+        if any(e.intersection_id != ident for e in spat):
+            return
+        greens = [
+            (run_time + start if start > 0.0 else None,
+             run_time + onset if math.isfinite(onset) else None)
+            for start, onset, _red in green_intervals(spat)
+            if onset > 0.0
+        ]  # fmt: skip
+        signals = list(self.map.signals)
+        for k, signal in enumerate(signals):
+            if signal.id != ident:
+                continue
+            corrected = spat_corrected(signal, greens, self.config)
+            if corrected is not None:
+                signals[k] = corrected
+                self.map = replace(self.map, signals=tuple(signals))
+                self.counts["spat_corrections"] += 1
+                self._spat_changed = True
+            return
+
     def _ask_if_needed(
         self, plan: CloudPlan | None, run_time: float, station: float, speed: float
     ) -> None:
@@ -110,8 +144,11 @@ class CloudSession:
         if station >= self.map.length - 1.0:
             return
         reason = replan_reason(plan, station=station, now=run_time, config=self.config)
+        if reason is None and self._spat_changed:
+            reason = "spat"
         if reason is None:
             return
+        self._spat_changed = False
         request = plan_request(
             self.map, station=station, speed=speed, now=run_time, config=self.config
         )
