@@ -134,7 +134,12 @@ def report(context: RunContext, found: dict[str, Any], path: Path) -> None:
         f"canloop urban: {found.get('controller', 'eco')} controller, seed "
         f"{found.get('seed', SEED)}, signals {context.options.get('signals', 'plan')}; "
         f"{travel:.1f} s, {found.get('energy_wh_per_km', math.nan):.1f} Wh/km, "
-        f"{found.get('stops', 0)} stops",
+        f"{found.get('stops', 0)} stops; cloud plan {context.options.get('cloud', 'on')}"
+        + (
+            f" ({found.get('cloud_plan_share', 0.0):.0%} of the route)"
+            if context.options.get("cloud", "on") == "on"
+            else ""
+        ),
     )
 
 
