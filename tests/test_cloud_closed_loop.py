@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from bench.trace import Trace
 from ecu_firmware.epc.cloud_plan import PlanState
@@ -33,7 +34,7 @@ LOSSY = "latency=0.3,jitter=0.1,loss=0.4"
 RUNS: dict[str, tuple[str, ...]] = {
     "onboard": ("--cloud", "off", "--duration", "30"),
     # the outage from a fault plan (the link spec's outage= is the same window, unit-tested)
-    "outage": ("--faults", "{outage_plan}"),
+    "outage": ("--faults", "{outage_plan}", "--trace-format", "mcap"),
     "tamper": ("--link", "latency=0.05,tamper=1", "--duration", "30"),
     # the EPC's map has the published plan, the controller plays its event log
     "published": ("--signals", "events:sample", "--published", "plan", "--duration", "120"),
@@ -81,7 +82,7 @@ def _failures(summary: dict[str, Any]) -> list[str]:
 
 
 def _plan_frames(summary: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    trace = Trace.load(Path(summary["_dir"]) / "trace.log")
+    trace = Trace.load(Path(summary["trace"]))
     t, valid = trace.signal("EPC_CloudPlan", "Valid")
     _, state = trace.signal("EPC_CloudPlan", "State")
     return t - trace.start, valid, state
@@ -122,6 +123,13 @@ def test_an_outage_falls_back_and_the_plan_comes_back(runs):
     assert any(OUTAGE[0] <= f["start_s"] < OUTAGE[1] for f in fallbacks), fallbacks
     lost = [e for e in _exchanges(summary) if "lost" in e]
     assert lost and all(OUTAGE[0] <= e["sent"] < OUTAGE[1] for e in lost)
+    # the MCAP twin holds every exchange too, at the bus time it was sent
+    with Path(summary["trace"]).open("rb") as file:
+        recorded = [
+            json.loads(m.data)
+            for _s, _c, m in make_reader(file).iter_messages(topics=["/cloud/exchanges"])
+        ]
+    assert recorded == _exchanges(summary)
     print(f"30 s outage: fallback {summary['metrics']['cloud_fallback_s']:.1f} s, {len(lost)} "
           f"requests lost, {summary['metrics']['energy_wh_per_km']:.1f} Wh/km")  # fmt: skip
 

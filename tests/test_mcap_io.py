@@ -30,7 +30,9 @@ from bench.trace.mcap_io import (
     McapReader,
     McapTraceError,
     McapWriter,
+    add_json_channel,
     frame_to_json,
+    read_counts,
     timestamp_ns,
 )
 from canloop.com.matrix import Matrix
@@ -390,3 +392,36 @@ def test_multiplexed_signals_keep_the_per_frame_path() -> None:
     assert out is not None
     assert json.loads(out) == {**abs_dbc.get("BREMSE_52").decode(version), "mux": 1}
     assert DecodedEncoder(abs_dbc.get("BREMSE_33"), plans["BREMSE_33"]).vectorised
+
+
+def test_a_channel_recorded_beside_the_bus_joins_the_trace_in_time_order(tmp_path: Path) -> None:
+    """bench.trace.mcap_io.add_json_channel: the cloud link's exchanges go into an MCAP
+    trace after the run, every frame, channel and the writer's counts kept."""
+    path = tmp_path / "run.mcap"
+    sent = [
+        can.Message(timestamp=10.0 + 0.01 * k, arbitration_id=0x110, data=bytes(8))
+        for k in range(500)
+    ]
+    writer = McapWriter(path)
+    for frame in sent:
+        writer.on_message_received(frame)
+    writer.stop()
+    before = read_counts(path)
+    added = add_json_channel(
+        path, "/cloud/exchanges", {"type": "object"}, [(12.5, {"n": 2}), (10.25, {"n": 1})]
+    )
+    assert added == 2
+    back = list(McapReader(path))
+    assert [m.timestamp for m in back] == pytest.approx([f.timestamp for f in sent])
+    assert read_counts(path) == before
+    with path.open("rb") as file:
+        reader = make_reader(file)
+        topics = {c.topic for c in reader.get_summary().channels.values()}
+        assert {RAW_TOPIC, "/cloud/exchanges", DECODED_PREFIX + "PLANT_VehicleState"} <= topics
+        cloud = [
+            (m.log_time, json.loads(m.data))
+            for _s, _c, m in reader.iter_messages(topics=["/cloud/exchanges"])
+        ]
+        times = [m.log_time for _s, _c, m in reader.iter_messages(log_time_order=False)]
+    assert cloud == [(timestamp_ns(10.25), {"n": 1}), (timestamp_ns(12.5), {"n": 2})]
+    assert times == sorted(times)  # merged in log-time order: chunks still follow each other

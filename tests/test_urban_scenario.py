@@ -249,7 +249,7 @@ def test_a_bad_link_or_traffic_option_is_refused() -> None:
         SCENARIOS["urban"].configure({"link": "loss=2"})
     with pytest.raises(ScenarioOptionError, match="--traffic 'lots'"):
         SCENARIOS["urban"].configure({"traffic": "lots"})
-    with pytest.raises(ScenarioOptionError, match="--published 'events:/nowhere.csv'"):
+    with pytest.raises(ScenarioOptionError, match=r"--published 'events:/nowhere\.csv'"):
         SCENARIOS["urban"].configure({"published": "events:/nowhere.csv"})
 
 

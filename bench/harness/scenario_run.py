@@ -17,6 +17,7 @@ from typing import Any
 from bench.harness.run import RunResult, run_bench
 from bench.harness.sequencer import ENDED_BY_TIME, Timing
 from bench.scenarios.base import RunContext, Scenario, ServiceContext, Verdicts
+from bench.trace.mcap_io import add_json_channel
 from canloop.busspec import parse_bus_spec
 from canloop.com.matrix import Matrix
 from canloop.com.rx import Receiver
@@ -93,7 +94,8 @@ def run_scenario(
     faults: FaultPlan | None = None,
 ) -> JudgedRun:
     """Run ``scenario`` (already configured) into the existing folder ``out`` and judge it;
-    its services (if it has any) run around the bench run. ``faults``: the run's fault plan,
+    its services (if it has any) run around the bench run, and what they recorded beside the
+    bus joins an MCAP trace as channels (``Scenario.recordings``). ``faults``: the run's fault plan,
     already given to the nodes it concerns; the services take its link faults."""
     run_time = scenario.run_time if duration is None else duration
     virtual = clock == "virtual" or parse_bus_spec(bus_spec).is_virtual_time
@@ -117,6 +119,12 @@ def run_scenario(
             finish_when=scenario.finish_when,
             execution=execution,
         )
+    if result.ok and scenario.recordings is not None and result.trace.suffix == ".mcap":
+        assert result.run_window is not None
+        run_start = result.run_window[0]
+        for topic, entries in scenario.recordings(out).items():
+            timed = [(run_start + t, value) for t, value in entries]
+            add_json_channel(result.trace, topic, {"type": "object"}, timed)
     judged = JudgedRun(scenario, result)
     if result.ok:
         judged.metrics, judged.verdicts, context = judge(

@@ -72,6 +72,9 @@ class ServiceContext:
 #: Starts what a run needs beside its nodes (the cloud planner and its link), and yields
 #: arguments to add to nodes' command lines (node name -> arguments); stops them at the end.
 ServicesFunction = Callable[[ServiceContext], AbstractContextManager[Mapping[str, tuple[str, ...]]]]
+#: Records a run's services kept beside the bus, by MCAP topic: (run time in s, a JSON
+#: value) each; an MCAP trace gets them as channels after the run (run_scenario).
+RecordingsFunction = Callable[[Path], Mapping[str, list[tuple[float, Any]]]]
 MetricsFunction = Callable[[RunContext], dict[str, Any]]
 CriteriaFunction = Callable[[dict[str, Any]], Verdicts]
 ReportFunction = Callable[[RunContext, dict[str, Any], Path], None]
@@ -97,6 +100,7 @@ class Scenario:
     finish_when: Callable[[Receiver], bool] | None = None
     options: tuple[ScenarioOption, ...] = ()
     services: ServicesFunction | None = None
+    recordings: RecordingsFunction | None = None
     #: the option values :attr:`processes` are configured with
     values: Mapping[str, str] = field(default_factory=dict)
 

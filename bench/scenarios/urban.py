@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import json
 import math
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -26,7 +27,7 @@ from bench.analysis.metrics import solve_time_from_stats
 from bench.analysis.report_urban import plan_signal_timelines, urban_report
 from bench.analysis.urban_metrics import URBAN_MESSAGES, urban_metrics, urban_series
 from bench.cloud_link.model import LinkConfig, parse_link
-from bench.cloud_link.services import CloudServiceError, cloud_services
+from bench.cloud_link.services import EXCHANGES, CloudServiceError, cloud_services
 from bench.env.urban import DATA_DIR, EGO_START_STATION, SPEED_LIMIT, EgoRoute, ego_route
 from bench.env.urban.cloud_map import write_cloud_map
 from bench.env.urban.config import parse_signals
@@ -96,6 +97,16 @@ def cloud(context: ServiceContext) -> Iterator[Mapping[str, tuple[str, ...]]]:
             "EPC": ("--cloud-url", endpoints.url, "--cloud-map", str(cloud_map),
                     "--cloud-key", str(endpoints.key_file)),
         }  # fmt: skip
+
+
+def recordings(run_dir: Path) -> dict[str, list[tuple[float, Any]]]:
+    """The cloud link's exchanges (``cloud/exchanges.jsonl``) by the run time they were sent:
+    an MCAP trace gets them as ``/cloud/exchanges``."""
+    path = run_dir / "cloud" / EXCHANGES
+    if not path.is_file():
+        return {}
+    entries = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return {"/cloud/exchanges": [(float(e["sent"]), e) for e in entries]}
 
 
 def check_published(spec: str) -> None:
@@ -257,6 +268,7 @@ URBAN = Scenario(
         ),
     ),
     services=cloud,
+    recordings=recordings,
 )
 
 __all__ = ["URBAN", "URBAN_MESSAGES", "route", "route_end_reached"]

@@ -533,3 +533,55 @@ def read_counts(path: str | Path) -> dict[str, int] | None:
         except (_TornTailError, McapError):
             return None
     return None
+
+
+def add_json_channel(
+    path: str | Path, topic: str, schema: dict[str, Any], messages: list[tuple[float, Any]]
+) -> int:
+    """Rewrite the finished MCAP trace ``path`` with one more JSON channel, ``topic``, whose
+    ``messages`` are (bus time in s, JSON value): how records made beside the bus (the cloud
+    link's exchanges) join the trace after the run. Every message of the file stays, merged in
+    log-time order so that chunks still follow each other; schemas, channels and metadata are
+    kept. Replaces the file only once the new one is complete. Returns the messages added."""
+    import heapq  # noqa: PLC0415 (only this rewrite needs it)
+
+    from mcap.reader import make_reader  # noqa: PLC0415
+
+    path = Path(path)
+    partial = path.with_name(f".{path.name}.partial")
+    with path.open("rb") as source, partial.open("wb") as target:
+        reader = make_reader(source)
+        header = reader.get_header()
+        summary = reader.get_summary()
+        writer = _McapFileWriter(target, chunk_size=DEFAULT_CHUNK_SIZE)
+        writer.start(profile=header.profile, library=header.library)
+        schemas = {
+            sid: writer.register_schema(s.name, s.encoding, s.data)
+            for sid, s in (summary.schemas.items() if summary else ())
+        }
+        channels = {
+            cid: writer.register_channel(
+                c.topic, c.message_encoding, schemas.get(c.schema_id, 0), dict(c.metadata)
+            )
+            for cid, c in (summary.channels.items() if summary else ())
+        }
+        extra = writer.register_channel(
+            topic,
+            "json",
+            writer.register_schema(
+                f"canloop{topic.replace('/', '.')}", "jsonschema", _json_bytes(schema)
+            ),
+        )
+        ours = sorted((timestamp_ns(t), k, _json_bytes(v)) for k, (t, v) in enumerate(messages))
+        theirs = ((m.log_time, -1, m) for _s, _c, m in reader.iter_messages(log_time_order=True))
+        for log_time, key, item in heapq.merge(theirs, ours, key=lambda e: (e[0], e[1])):
+            if isinstance(item, Message):
+                writer.add_message(channels[item.channel_id], log_time, item.data,
+                                   item.publish_time, item.sequence)  # fmt: skip
+            else:
+                writer.add_message(extra, log_time, cast("bytes", item), log_time, key)
+        for metadata in reader.iter_metadata():
+            writer.add_metadata(metadata.name, dict(metadata.metadata))
+        writer.finish()  # type: ignore[no-untyped-call]
+    partial.replace(path)
+    return len(messages)
