@@ -31,13 +31,10 @@ import aiohttp
 from aiohttp import web
 
 from bench.cloud_link.model import DOWNLINK, UPLINK, LinkConfig
+from cloud.service import SIGNATURE_HEADER
+from ecu_firmware.epc.cloud_client import DELIVER_HEADER, LOST_HEADER, TIME_HEADER
 
 log = logging.getLogger("bench.cloud_link")
-
-TIME_HEADER = "X-Bench-Time"  # ecu_firmware.epc.cloud_client's headers
-DELIVER_HEADER = "X-Link-Deliver-At"
-LOST_HEADER = "X-Link-Lost"
-SIGNATURE_HEADER = "X-Plan-Signature"
 
 
 class LinkState:

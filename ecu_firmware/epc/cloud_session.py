@@ -55,7 +55,6 @@ class CloudSession:
         self.client = client
         self.config = config
         self.plan: CloudPlan | None = None
-        self.plan_start = 0.0
         self.state = PlanState.WAITING
         self.last_sent = -float("inf")
         self.counts = {"plans": 0, "rejected": 0, "errors": 0, "spat_corrections": 0}
@@ -89,7 +88,7 @@ class CloudSession:
             True,
             reference,
             behind,
-            run_time - self.plan_start,
+            run_time - float(plan.times[0]),
             PlanState.TRACKING,
             int(plan.plan_id, 16) % 64,
         )
@@ -108,7 +107,7 @@ class CloudSession:
             self.state = PlanState.REJECTED
             log.warning("cloud plan rejected: %s", exc)
             return
-        self.plan, self.plan_start = plan, float(plan.times[0])
+        self.plan = plan
         self.state = PlanState.TRACKING
         self.counts["plans"] += 1
 
