@@ -184,6 +184,36 @@ def test_hub_starts_on_demand_and_exits_after_last_bus(bus_name: str) -> None:
         pytest.fail(f"hub process {pid} still alive")
 
 
+@pytest.mark.parametrize("bitrate", [0, 500_000], ids=["untimed", "timed"])
+def test_a_node_s_last_frame_before_it_closes_is_delivered(bus_name: str, bitrate: int) -> None:
+    """A node sends its last frame (its STOPPING heartbeat) and closes at once. If another
+    node's frame reaches the hub first, the hub forwards it to the closed socket and gets
+    EPIPE. That must not lose what the closed node sent: CI once lost a heartbeat this way.
+    The hub is stopped so that both frames are waiting when it wakes, the other one first."""
+    with _bus(bus_name, bitrate=bitrate) as rx, _bus(bus_name, bitrate=bitrate) as other:
+        hub = _hub_pid(rx)
+        for round_ in range(5):
+            leaving = _bus(bus_name, bitrate=bitrate)
+            other.send(can.Message(arbitration_id=0x300, is_extended_id=False))
+            assert rx.recv(5.0) is not None  # all three are connected and forwarding
+            os.kill(hub, signal.SIGSTOP)
+            try:
+                other.send(can.Message(arbitration_id=0x300, is_extended_id=False))
+                last = can.Message(arbitration_id=0x400, data=[round_], is_extended_id=False)
+                leaving.send(last)
+                leaving.shutdown()
+            finally:
+                os.kill(hub, signal.SIGCONT)
+            got = [rx.recv(5.0), rx.recv(5.0)]
+            assert sorted((m.arbitration_id, bytes(m.data)) for m in got if m) == [
+                (0x300, b""),
+                (0x400, bytes([round_])),
+            ], f"round {round_}"
+        other.send(can.Message(arbitration_id=0x301, is_extended_id=False))
+        msg = rx.recv(5.0)  # the hub goes on serving the ones still there
+        assert msg is not None and msg.arbitration_id == 0x301
+
+
 def test_stale_socket_from_killed_hub_does_not_break_the_next_run(bus_name: str) -> None:
     with _bus(bus_name) as a:
         pid = _hub_pid(a)

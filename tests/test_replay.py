@@ -77,11 +77,14 @@ def test_refill_gives_continuous_counters_and_valid_crcs_across_loops(
 
 def test_refill_without_the_key_leaves_authenticated_frames_rejected(matrix: Matrix) -> None:
     spec = matrix.get("MAB_LongCmd")
-    recorded = TxState([spec]).frames(spec.name, 0.0)[0]
+    # Fixed keys: with random ones, a key of one's own would forge the 20-bit MAC once in 2^20.
+    genuine = KeyRing.from_key(bytes(range(16)), "genuine")
+    own = KeyRing.from_key(bytes(range(16, 32)), "own")
+    recorded = TxState([spec], keys=genuine).frames(spec.name, 0.0)[0]
     clock = ManualClock(5.0)
-    for keys in (KeyRing.absent(), KeyRing.generate()):  # no key; a key of one's own
+    for keys in (KeyRing.absent(), own):  # no key; a key of one's own
         refresh = E2ERefresher(matrix, keys=keys, clock=clock.now)
-        rx = Receiver(matrix, [spec])
+        rx = Receiver(matrix, [spec], keys=genuine)
         assert rx.feed(refresh(recorded), clock.time) is None
         assert rx.stats.bad_mac == 1
 

@@ -8,6 +8,7 @@ embedded-bus participant. Then the PLANT process as device under test in real ti
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
 import subprocess
@@ -26,7 +27,7 @@ from canloop.com import e2e
 from canloop.com.matrix import Matrix
 from canloop.com.node import Node, Outputs, ScenarioState
 from canloop.com.rx import Receiver
-from canloop.com.secoc import KeyRing, default_keyring, slot
+from canloop.com.secoc import Authenticator, KeyRing, default_keyring, slot
 from canloop.com.tester import BusTester
 from canloop.embedded.interface import EmbeddedBus
 from plant.node import PlantApp, PlantConfig
@@ -35,6 +36,16 @@ from tests.nodes import start_node, stop
 CYCLE = 0.020
 SECONDS = 4.0
 COMMANDS = ("MAB_LongCmd", "MAB_SteerCmd")
+
+# Both keys are fixed. A forger with a key of its own guesses MAB_LongCmd's 20-bit MAC right
+# once in 2^20 frames: with random keys, one run in ~5000 of 200 forged frames lets a
+# full-throttle command through (CI saw it once). That is the MAC length working as designed,
+# so the closed loop is made exact instead: with these two keys no forged frame verifies,
+# and the run is the same every time.
+GENUINE = KeyRing.from_key(
+    hashlib.sha256(b"canloop test: the genuine key").digest()[:16], "genuine"
+)
+OWN = KeyRing.from_key(hashlib.sha256(b"canloop test: the forger's key").digest()[:16], "own")
 
 
 def profile(now: float) -> tuple[float, float]:
@@ -147,7 +158,14 @@ def closed_loop(
     try:
         plant_app = RecordingPlant()
         nodes = [
-            Node("PLANT", matrix, buses["PLANT"], VirtualClock(buses["PLANT"]), app=plant_app),
+            Node(
+                "PLANT",
+                matrix,
+                buses["PLANT"],
+                VirtualClock(buses["PLANT"]),
+                keys=GENUINE,
+                app=plant_app,
+            ),
             Node(
                 "CONTROL",
                 matrix,
@@ -156,6 +174,7 @@ def closed_loop(
                 transmits=[matrix.get("BENCH_Control")]
                 + ([matrix.get(n) for n in COMMANDS] if commands else []),
                 receives=[],
+                keys=GENUINE,
                 app=Controller(commands),
             ),
         ]
@@ -170,6 +189,7 @@ def closed_loop(
                     VirtualClock(buses["ATTACKER"]),
                     transmits=[],
                     receives=[matrix.get(n) for n in COMMANDS],
+                    keys=KeyRing.absent(),  # it copies frames; it cannot verify or sign them
                     app=evil,
                 )
                 node.taps.append(evil.tap)
@@ -230,11 +250,11 @@ def baseline(matrix: Matrix) -> dict[bool, list[float]]:
 
 
 @pytest.mark.parametrize("commands", [True, False], ids=["with-mab", "attacker-alone"])
-@pytest.mark.parametrize("keys", ["none", "random"])
+@pytest.mark.parametrize("keys", ["none", "own"])
 def test_forged_commands_do_not_change_the_speed(
     matrix: Matrix, bus_name: str, baseline: dict[bool, list[float]], commands: bool, keys: str
 ) -> None:
-    ring = KeyRing.absent() if keys == "none" else KeyRing.generate()
+    ring = KeyRing.absent() if keys == "none" else OWN
     result = closed_loop(matrix, bus_name, commands=commands, attacker=forger(matrix, ring))
     assert result.speeds == baseline[commands]  # exactly: virtual time is deterministic
     forged = result.attacker_sent  # every frame it sent is a forgery
@@ -247,7 +267,7 @@ def test_control_an_attacker_holding_the_key_does_change_the_speed(
     matrix: Matrix, bus_name: str, baseline: dict[bool, list[float]]
 ) -> None:
     """The test above can fail: with the key, the same attacker takes over the car."""
-    result = closed_loop(matrix, bus_name, attacker=forger(matrix, default_keyring()))
+    result = closed_loop(matrix, bus_name, attacker=forger(matrix, GENUINE))
     assert result.speeds[-1] > baseline[True][-1] + 5.0
     assert result.plant_rx["bad_mac"] == 0 and result.plant_rx["replayed"] > 0  # genuine lost
 
@@ -318,20 +338,20 @@ def plant_dut(bus_name: str, matrix: Matrix, tmp_path: Path) -> Iterator[PlantDu
 
 def _forged(matrix: Matrix, now: float, traction: float) -> can.Message:
     """A frame built from the DBC and the documented scheme: right counter for the current
-    slot, right CRC — and a MAC it can only guess."""
+    slot, right CRC, and a wrong MAC. It is the genuine MAC with bits flipped, so it is wrong
+    for certain: a blind guess would be right once in 2^20 frames (the MAC's 20 bits), and
+    this test sends ~700."""
     spec = matrix.get("MAB_LongCmd")
-    counter = slot(now, 20_000) % 16
-    data = bytearray(
-        spec.message.encode(
-            {
-                "TractionForceReq": traction,
-                "BrakeForceReq": 0.0,
-                "MAC": 0x5A5A5,
-                "Counter": counter,
-                "CRC": 0,
-            }
-        )
+    assert spec.secoc is not None
+    freshness = slot(now, spec.secoc.tick_us)
+    signals = {"TractionForceReq": traction, "BrakeForceReq": 0.0, "MAC": 0, "CRC": 0}
+    data = bytearray(spec.message.encode(signals | {"Counter": freshness % 16}))
+    auth = Authenticator.of(
+        spec.secoc, frame_id=spec.frame_id, extended=False, keys=default_keyring()
     )
+    assert auth is not None
+    wrong = auth.mac(data, freshness) ^ 0x5A5A5
+    data = bytearray(spec.message.encode(signals | {"Counter": freshness % 16, "MAC": wrong}))
     data[7] = e2e.message_crc(spec.frame_id, data, 7)
     return can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=data)
 

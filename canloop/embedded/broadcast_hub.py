@@ -83,6 +83,9 @@ class Client:
     # Its acceptance filter (wire.FILTER): keys of the frames it wants, None = all.
     accept: frozenset[int] | None = None
     filter_records: wire.FilterAssembler = field(default_factory=wire.FilterAssembler)
+    # A write to it failed (it closed its end): nothing more is sent to it, but it stays
+    # until its EOF, so the frames it sent just before closing are still read and forwarded.
+    deaf: bool = False
 
     def accepts(self, key: int | None) -> bool:
         """Whether a frame with acceptance key ``key`` (None: an error frame) is for it."""
@@ -274,8 +277,7 @@ class Hub:
         if client not in self.clients:
             return
         self.clients.remove(client)
-        # A fresh tuple: loops already iterating over the old one are not disturbed.
-        self._receivers = tuple(c for c in self.clients if c.ready)
+        self._update_receivers()
         fd = client.sock.fileno()
         self._by_fd.pop(fd, None)
         with contextlib.suppress(OSError, ValueError):
@@ -293,6 +295,28 @@ class Hub:
         if not self.clients:
             self._idle_since = time.monotonic()
         self._left(client)
+
+    def _update_receivers(self) -> None:
+        # A fresh tuple: loops already iterating over the old one are not disturbed.
+        self._receivers = tuple(c for c in self.clients if c.ready and not c.deaf)
+
+    def _write_failed(self, client: Client, exc: OSError) -> None:
+        """A send to ``client`` failed: its peer has closed (EPIPE) or broke. Stop writing to
+        it, but do not drop it yet. A node's last frames (its STOPPING heartbeat) can still
+        sit unread in its socket when another client's frame is forwarded to it first; a
+        drop here would throw them away (seen in CI under load). Its EOF drops it."""
+        if client.deaf:
+            return
+        client.deaf = True
+        client.frames_dropped += len(client.outq)
+        client.outq.clear()
+        client.queued_bytes = 0
+        self._update_receivers()
+        with contextlib.suppress(OSError, ValueError):
+            self.epoll.modify(client.sock.fileno(), select.EPOLLIN)
+        log.info(
+            "hub %s: %s stopped reading (%s); reading what it sent", self.name, client.label(), exc
+        )
 
     def _left(self, client: Client) -> None:
         """A client disconnected (virtual time: it no longer holds the clock back)."""
@@ -341,7 +365,7 @@ class Hub:
             )
             client.hello = hello
             client.ready = True
-            self._receivers = tuple(c for c in self.clients if c.ready)
+            self._update_receivers()
             welcome = wire.Welcome(
                 os.getpid(), client.client_id, self.clock, self.now(), self.bitrate
             )
@@ -444,7 +468,7 @@ class Hub:
             except (BlockingIOError, InterruptedError):
                 sent = 0
             except OSError as exc:
-                self._drop_client(other, f"write error: {exc}")
+                self._write_failed(other, exc)
                 continue
             other.frames_out += 1
             other.records_out += 1
@@ -457,6 +481,8 @@ class Hub:
             self._enqueue(client, bytes(self._chunk_view[: wire.RECORD_SIZE]), 1)
 
     def _enqueue(self, client: Client, payload: bytes, frames: int) -> None:
+        if client.deaf:
+            return  # a loop over the receivers from before its write failed
         if client.queued_bytes + len(payload) > self.max_queue_bytes:
             client.frames_dropped += frames
             now = time.monotonic()
@@ -477,7 +503,7 @@ class Hub:
             except (BlockingIOError, InterruptedError):
                 sent = 0
             except OSError as exc:
-                self._drop_client(client, f"write error: {exc}")
+                self._write_failed(client, exc)
                 return
             if sent == len(payload):
                 return
@@ -496,7 +522,7 @@ class Hub:
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as exc:
-                self._drop_client(client, f"write error: {exc}")
+                self._write_failed(client, exc)
                 return
             client.queued_bytes -= sent
             if sent < len(head):

@@ -122,7 +122,7 @@ class InProcessHub(VirtualHub):
         if client not in self.clients:
             return
         self.clients.remove(client)
-        self._receivers = tuple(c for c in self.clients if c.ready)
+        self._update_receivers()
         end = self.ends.pop(client, None)
         if end is not None:
             end.closed = True
@@ -178,7 +178,7 @@ class CoScheduler:
             end = LocalEnd(self, client)
             hub.ends[client] = end
             hub.clients.append(client)
-            hub._receivers = tuple(c for c in hub.clients if c.ready)
+            hub._update_receivers()
             log.info("hub %s: %s joined", self.name, client.label())
             hub._joined(client)
             client.records_out += 1  # the WELCOME a socket client reads in its handshake
