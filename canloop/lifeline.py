@@ -12,7 +12,9 @@ from __future__ import annotations
 import ctypes
 import os
 import signal
+import subprocess
 import sys
+from typing import Any
 
 PARENT_PID_ENV = "CANLOOP_PARENT_PID"
 _PR_SET_PDEATHSIG = 1
@@ -35,3 +37,15 @@ def die_with_parent() -> None:
             raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
     if os.getppid() != int(parent):  # the bench died before we got here
         os.kill(os.getpid(), signal.SIGTERM)
+
+
+def end_process(proc: subprocess.Popen[Any], grace: float) -> None:
+    """End a child as the bench ends its nodes and services: SIGTERM, and SIGKILL if it is
+    still there after ``grace`` seconds (one that hangs in its shutdown)."""
+    if proc.poll() is None:
+        proc.terminate()
+    try:
+        proc.wait(grace)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()

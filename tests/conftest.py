@@ -17,6 +17,9 @@ from tests import kernel_can_rig
 
 # pytester runs the canloop pytest plugin's own tests in an inner session.
 pytest_plugins = ("pytester",)
+# Other projects' files: python-can's back2back_test.py runs from tests/test_python_can_suite.py
+# on our bus, not on its own (its base class would test python-can's virtual interface).
+collect_ignore_glob = ["files/*"]
 
 # Socket paths must stay under 108 bytes, so not pytest's long tmp_path.
 _RUNTIME = tempfile.mkdtemp(prefix="cl-test-", dir="/tmp")

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 
-from bench.harness.supervisor import end_process
 from bench.kernel_can.gateway import gateway_rules
 from canloop.com.matrix import Matrix
+from canloop.lifeline import end_process
 
 CAN_PROC = Path("/proc/net/can")
 RECEIVE_QUEUE = 8 * 1024 * 1024  # bytes, for candump -r

@@ -23,9 +23,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bench.cloud_link.model import LinkConfig
-from canloop.lifeline import child_environment
+from canloop.lifeline import child_environment, end_process
 
 READY_TIMEOUT = 30.0  # s for a service to listen (imports of numpy and aiohttp: ~1 s)
+STOP_GRACE_S = 5.0  # s from SIGTERM to SIGKILL
 EXCHANGES = "exchanges.jsonl"
 
 
@@ -62,16 +63,6 @@ def _wait_ready(process: subprocess.Popen[bytes], ready: Path, log: Path, name: 
     raise CloudServiceError(f"{name} did not listen within {READY_TIMEOUT:.0f} s (see {log})")
 
 
-def _stop(process: subprocess.Popen[bytes]) -> None:
-    if process.poll() is None:
-        process.terminate()
-        try:
-            process.wait(timeout=5.0)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-
-
 @contextlib.contextmanager
 def cloud_services(run_dir: Path, *, link: LinkConfig, virtual: bool) -> Iterator[CloudEndpoints]:
     folder = run_dir / "cloud"
@@ -102,4 +93,4 @@ def cloud_services(run_dir: Path, *, link: LinkConfig, virtual: bool) -> Iterato
         yield CloudEndpoints(url, key_file, folder)
     finally:
         for process in reversed(processes):
-            _stop(process)
+            end_process(process, STOP_GRACE_S)

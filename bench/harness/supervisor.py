@@ -50,18 +50,6 @@ RESTART_JOIN_TIMEOUT = 60.0  # s of wall time for a restarted node to come up (v
 _STALL_RUNNING = re.compile(r"still running: ([\w,]+)")
 
 
-def end_process(proc: subprocess.Popen[Any], grace: float) -> None:
-    """One process ended as the supervisor ends its nodes: SIGTERM, and SIGKILL if it is
-    still there after ``grace`` seconds (a node that hangs in its shutdown)."""
-    if proc.poll() is None:
-        proc.terminate()
-    try:
-        proc.wait(grace)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-
-
 @dataclass
 class NodeFaultRecord:
     fault: str  # the plan entry's label

@@ -27,6 +27,8 @@ from typing import IO
 
 import can
 
+from canloop.lifeline import end_process
+
 #: Bound on the time the server needs to start accepting connections.
 SERVER_START_TIMEOUT_S = 15.0
 #: Grace period for the server to exit before it is killed.
@@ -52,18 +54,6 @@ def _read_log(log: IO[bytes]) -> str:
     log.flush()
     log.seek(0)
     return log.read().decode(errors="replace")[-4000:]
-
-
-def _stop_process(proc: subprocess.Popen[bytes]) -> None:
-    """Terminate ``proc``, escalating to kill if it does not exit in time."""
-    if proc.poll() is not None:
-        return
-    proc.terminate()
-    try:
-        proc.wait(timeout=JOIN_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=JOIN_TIMEOUT_S)
 
 
 def _wait_until_accepting(
@@ -111,7 +101,7 @@ def remote_server(attempts: int = 3) -> Iterator[str]:
                     yield f"ws://127.0.0.1:{port}/"
                     return
             finally:
-                _stop_process(proc)
+                end_process(proc, JOIN_TIMEOUT_S)
         raise RuntimeError(f"can_remote server failed to start:\n{_read_log(log)}")
 
 

@@ -55,7 +55,6 @@ from udsoncan.client import Client
 from bench.harness.co_scheduled import EXECUTIONS
 from bench.harness.run import RunResult, new_run_dir, run_bench
 from bench.harness.sequencer import Timing
-from bench.harness.supervisor import end_process
 from bench.scenarios import SCENARIOS
 from bench.scenarios.base import Scenario
 from bench.scenarios.catalogue import PREFIX
@@ -72,6 +71,7 @@ from canloop.com.tester import BusTester, ExpectationError
 from canloop.diag.client import uds_client
 from canloop.diag.description import DiagDescription, load, read
 from canloop.diag.readout import format_readout
+from canloop.lifeline import end_process
 
 DEFAULT_KEEP = Path("traces") / "failed-tests"
 #: Where the DUT factory finds a node's process when none is given: the demo scenario's.
