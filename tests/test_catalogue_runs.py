@@ -23,9 +23,9 @@ from bench.scenarios.catalogue import PREFIX
 from canloop.com.matrix import Matrix
 
 STATIONARY_ONSET_JERK = (
-    "a stopped car that comes into radar range (150 m) at 20 m/s makes the MPC brake from "
-    "-0.15 to -3.9 m/s² within 0.4 s: a 1 s mean negative jerk of 3.7 m/s³ against the "
-    "2.8 m/s³ ISO limit at that speed (ratio 1.34)"
+    "a stopped car that comes into radar range (150 m) at 20 m/s makes the MPC brake hard "
+    "within half a second: a 1 s mean negative jerk 1.26 times the 2.8 m/s³ ISO limit at that "
+    "speed (1.34 before issue 15's chatter fix)"
 )
 
 SET_SPEED_COAST = (
@@ -33,13 +33,12 @@ SET_SPEED_COAST = (
     "47.8 s to reach 20.5 m/s, then past it to 18.7 m/s (1.3 m/s under) at the end of RUN"
 )
 
-# The eco-ACC's traction request drops to ~0 N about once a second while it follows a steady
-# lead (measured 50 a minute in acc_approach_slower against the bound of 2; the IDM baseline
-# 0): the cases here that follow a lead steadily fail that criterion until the controller is
-# fixed (the cut-in at 2 m/s: 0 a minute, its following is not steady long enough).
-KNOWN_FAILURES = {
-    case: {TRACTION_CHATTER} for case in ("fsra_lead_brake", "acc_curve", "acc_steady_follow")
-}
+# Issue 15's fix (the gap rows from 1 s ahead, force-rate weight 0.2) took the traction
+# chatter of steady following from 22 (acc_steady_follow), 50 (acc_approach_slower) and ~8
+# (fsra_lead_brake) switches a minute to 0. The curve keeps 3.2 against the bound of 2: the
+# radar's lead speed dips by 0.1 m/s in the arc and the request with it (253 N to 19 N, once),
+# and two blips at the approach's end fall from 82 and 150 N to just under the 50 N line.
+KNOWN_FAILURES = {"acc_curve": {TRACTION_CHATTER}}
 
 CASES = [
     pytest.param("fsra_lead_brake", "decel=3", id="fsra_lead_brake[decel=3]"),

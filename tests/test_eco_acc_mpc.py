@@ -175,6 +175,28 @@ def test_red_light_window_selects_the_stages_inside_it() -> None:
         assert not d.stop_line_rows.any() and d.red_rest == 0.0
 
 
+def test_gap_rows_hold_from_gap_rows_from_ahead_and_at_the_end() -> None:
+    def rows(lead: bool, params: MpcParams = PARAMS) -> np.ndarray:
+        return m.make_ocp_data(
+            params,
+            gap=30.0,
+            speed=20.0,
+            wheel_force=0.0,
+            lead_present=lead,
+            lead_speed_forecast=np.full(params.horizon + 1, 20.0),
+            desired_speed=25.0,
+            grade=0.0,
+            red_light=None,
+        ).gap_rows
+
+    t = PARAMS.dt * np.arange(N + 1)
+    assert np.array_equal(rows(True), t >= PARAMS.gap_rows_from - 1e-9)
+    assert not rows(True)[:5].any() and rows(True)[5:].all()  # 1 s: stages 5..N
+    assert not rows(False).any()
+    late = dataclasses.replace(PARAMS, gap_rows_from=100.0)  # past the horizon: the end only
+    assert np.flatnonzero(rows(True, late)).tolist() == [N]
+
+
 @pytest.mark.parametrize(
     "inp",
     [
@@ -436,15 +458,16 @@ def red_lights(draw: st.DrawFn) -> MpcInput:
 
 @st.composite
 def soft_constraints(draw: st.DrawFn) -> MpcInput:
-    """Hard constraints that cannot hold: a cut-in inside d_min (the lead at most 2 m/s
-    faster), or a speed 1 m/s or more above v_max."""
+    """Hard constraints that cannot hold: a cut-in well inside d_min (the lead at most as
+    fast: the gap rows hold from 1 s ahead, by when a small deficit can be braked away), or
+    a speed 1 m/s or more above v_max."""
     force = draw(st.floats(-2000.0, 2000.0))
     if draw(st.booleans()):
         v = draw(st.floats(8.0, 30.0))
         return make_input(
             speed=v,
-            gap=draw(st.floats(0.5, 0.95)) * float(d_min(v)),
-            lead=draw(st.floats(max(0.0, v - 6.0), v + 2.0)),
+            gap=draw(st.floats(0.4, 0.75)) * float(d_min(v)),
+            lead=draw(st.floats(max(0.0, v - 6.0), v)),
             force=force,
             v_des=draw(st.floats(10.0, 30.0)),
         )
@@ -474,7 +497,7 @@ def test_first_input_matches_the_ipopt_reference_at_a_red_light(
 
 @settings(max_examples=AGREEMENT_EXAMPLES, deadline=None, derandomize=True)
 @given(inp=soft_constraints())
-@example(inp=make_input(speed=20.0, gap=0.97 * float(d_min(20.0)), lead=22.0))  # brakes 4.2 kN
+@example(inp=make_input(speed=20.0, gap=0.75 * float(d_min(20.0)), lead=20.0))
 @example(inp=make_input(speed=20.0, gap=20.0, lead=20.0))  # the cut-in above: at F_min
 def test_first_input_matches_the_ipopt_reference_with_soft_constraints_active(
     mpc: EcoAccMpc, converged: EcoAccMpc, reference: ReferenceMpc, inp: MpcInput

@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from bench.catalogue.limits import MAX_TRACTION_SWITCHES_PER_MIN, traction_switches_per_minute
 from canloop.com.matrix import Matrix
 from ecu_firmware.eco_acc.mpc import MpcInput, MpcResult, SolverStatus
 from ecu_firmware.mab import app
@@ -20,6 +21,7 @@ from ecu_firmware.mab.longitudinal import (
     longitudinal_step,
     mpc_input,
 )
+from tests.urban_sim import Lead, World, simulate
 
 CONFIG = LongConfig()
 INPUTS = LongInputs(
@@ -183,3 +185,46 @@ def test_the_solve_budget_applies_in_real_time_only_unless_given(
     args = parser.parse_args([*argv, "--controller", "baseline"])
     args.virtual_time = virtual
     assert app.from_arguments(Matrix.load(), args).config.solve_budget == budget
+
+
+# --- steady following behind a noisy radar track (tests/urban_sim.py, the real plant) ------
+
+
+@pytest.mark.parametrize(
+    ("tuning", "smooth"),
+    [
+        ({}, True),
+        ({"gap_rows_from": 0.2}, False),
+        ({"weight_force_rate": 0.05}, False),
+    ],
+    ids=["default", "gap-rows-from-0.2s", "force-rate-0.05"],
+)
+def test_steady_following_holds_traction_despite_radar_noise(
+    tuning: dict[str, float], smooth: bool
+) -> None:
+    """At 25 m/s behind a steady lead, the lead's distance and speed as the EPC sends them
+    (7 mm and 0.05 m/s of noise; EPC_Lead's speed steps by 0.02 m/s rms in the catalogue's
+    curve, with dips of 0.1 m/s): the traction request stays on with the default tuning.
+    Either half of issue 15's fix undone (the gap rows from 0.2 s ahead, the force-rate
+    weight at 0.05) and the first input chases the noise: 9-33 switches a minute."""
+    config = LongConfig()
+    config = replace(config, model=replace(config.model, **tuning))
+    world = World(
+        speed=25.0,
+        desired_speed=30.0,
+        duration=90.0,
+        lead=Lead(gap=40.0, speed=25.0),
+        lead_noise=(0.007, 0.05),
+        noise_seed=1,
+    )
+    run = simulate(world, config=config)
+    t, traction = run.array("t"), run.array("traction")
+    switches = traction_switches_per_minute(t, traction, since=30.0)
+    margin = run.array("gap") - (5.0 + 1.2 * run.array("speed"))
+    print(f"{tuning or 'default'}: {switches:.1f} switches/min, "
+          f"worst d_min margin {margin[t > 30].min():+.3f} m")  # fmt: skip
+    if smooth:
+        assert switches <= MAX_TRACTION_SWITCHES_PER_MIN
+        assert margin[t > 30].min() > -0.1  # d_min kept to within the noise
+    else:
+        assert switches > 2 * MAX_TRACTION_SWITCHES_PER_MIN

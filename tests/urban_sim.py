@@ -98,6 +98,10 @@ class World:
     # EPC --worst-case-decel: the lead forecast brakes to a stop at this rate (None: the
     # constant-speed prediction, what the EPC sends without V2V by default)
     worst_case_forecast: float | None = None
+    # White noise on the lead's distance (m) and speed (m/s) as the MAB receives them, seeded:
+    # the EPC's fused lead is a filtered radar track, not the truth.
+    lead_noise: tuple[float, float] = (0.0, 0.0)
+    noise_seed: int = 0
 
     def next_signal(self, station: float) -> FixedTimeSignal | None:
         """The first signal whose stop line the ego's front has not passed."""
@@ -165,6 +169,7 @@ def simulate(
     command = LongCommand(0.0, 0.0, False, 0, 0, 0.0)
     pending: LongInputs | None = None  # what the MAB receives next period
     steps_per_period = round(PERIOD / PLANT_STEP)
+    noise = np.random.default_rng(world.noise_seed)
     for k in range(round(world.duration / PLANT_STEP)):
         t = k * PLANT_STEP
         out = plant.outputs
@@ -177,7 +182,7 @@ def simulate(
                     state, command = longitudinal_step(state, pending, t, solver, config)
                 else:
                     state, command = baseline_step(state, pending, t, config, IdmParams())
-            pending = _ecu_inputs(world, t, out, gap)
+            pending = _ecu_inputs(world, t, out, gap, noise)
             run.t.append(t)
             run.station.append(out.station)
             run.speed.append(out.vehicle_speed)
@@ -198,7 +203,9 @@ def simulate(
     return run
 
 
-def _ecu_inputs(world: World, t: float, out: PlantOutputs, gap: float) -> LongInputs:
+def _ecu_inputs(
+    world: World, t: float, out: PlantOutputs, gap: float, noise: np.random.Generator
+) -> LongInputs:
     """What the MAB decodes, as the EPC would send it (radar-only lead, perfect SPaT)."""
     station, speed = out.station, out.vehicle_speed
     light, wave = None, GreenWaveRange()
@@ -213,6 +220,9 @@ def _ecu_inputs(world: World, t: float, out: PlantOutputs, gap: float) -> LongIn
         wave = GreenWaveRange(gw.min_speed, gw.max_speed)
     seen = world.lead is not None and 0.0 < gap < world.radar_range
     lead_speed = world.lead.speed if world.lead is not None and seen else 0.0
+    if seen and any(world.lead_noise):
+        gap += float(noise.normal(0.0, world.lead_noise[0]))
+        lead_speed += float(noise.normal(0.0, world.lead_noise[1]))
     forecast = None
     if seen and world.worst_case_forecast is not None:
         times = FORECAST_SPACING * np.arange(FORECAST_POINTS)

@@ -77,12 +77,21 @@ class MpcParams:
     coasting_decel_floor: float = 0.05  # m/s^2, see coasting_decel()
     coasting_smoothing_speed: float = 0.3  # m/s, width of the smoothed max in the coasting set
     stop_line_decel: float = 2.0  # m/s^2, b of the terminal stop-line set (red past horizon)
+    # The gap rows hold from this far ahead (and at the terminal stage), not from 0.2 s. d_min
+    # is a time-headway margin; enforced in the first second, where the wheel force lags
+    # (force_lag) and a call lasts 0.1 s, it made the first input chase the radar's
+    # centimetres of noise whenever the car rode the gap: traction-to-coast switches 20-50
+    # times a minute in steady following (issue 15). The later rows still bound the plan.
+    gap_rows_from: float = 1.0  # s
 
     # Cost (per prediction step; forces in kN).
     weight_speed: float = 1.0  # Q on (v - v_des)^2, 1/(m/s)^2
     weight_brake: float = 40.0  # B on |F_b|, per kN (linear: an exact preference for coasting)
     weight_brake_quad: float = 0.5  # on F_b^2, per kN^2 (spreads braking; strict convexity)
-    weight_force_rate: float = 0.05  # on (F_t + F_b - F)^2 = (tau F')^2, per kN^2 (jerk)
+    # On (F_t + F_b - F)^2 = (tau F')^2, per kN^2: jerk. 0.2, not 0.05 (issue 15): the
+    # constant-speed forecast turns 0.05 m/s of lead-speed noise into 0.5 m at 10 s, and
+    # with less the first input dipped for one call and came back (traction chatter).
+    weight_force_rate: float = 0.2
     slack_linear: float = 1000.0  # per unit (m or m/s) of soft-constraint violation
     slack_quadratic: float = 1000.0  # per unit^2
 
@@ -101,6 +110,7 @@ class MpcParams:
 _SOLVER_ONLY = frozenset(
     {
         "call_period",
+        "gap_rows_from",  # which rows are on (masks), not a number in the OCP
         "sqp_tol_input",
         "sqp_tol_state",
         "sqp_tol_linearisation",
@@ -334,6 +344,7 @@ class OcpData:
     desired_speed: float
     grade: float
     lead_present: bool
+    gap_rows: np.ndarray  # (N+1,) bool: d(k) >= d_min(v(k)) enforced at stage k (and coasting)
     stop_line_rows: np.ndarray  # (N+1,) bool: d_tl(k) >= 0 enforced at stage k
     red_rest: float  # s of red left after the horizon (> 0: terminal stop-line set active)
 
@@ -369,6 +380,12 @@ def make_ocp_data(
         scalars += [red_light.distance_to_stop_line, red_light.red_start, red_light.red_end]
     if not (all(math.isfinite(v) for v in scalars) and np.isfinite(forecast).all()):
         raise ValueError("non-finite MPC input")
+    t = params.dt * np.arange(n + 1)
+    gap_rows = np.zeros(n + 1, dtype=bool)
+    if lead_present:
+        gap_rows[t >= params.gap_rows_from - 1e-9] = True
+        gap_rows[n] = True  # the terminal row and the coasting set, whatever the horizon
+        gap_rows[0] = False  # x(0) is measured, not decided
     rows = np.zeros(n + 1, dtype=bool)
     red_rest, distance = 0.0, 0.0
     if red_light is not None and red_light.distance_to_stop_line >= min_stopping_distance(
@@ -377,7 +394,6 @@ def make_ocp_data(
         # A stop line behind the car, or one it cannot stop for even braking at F_min
         # (dilemma zone), is not ours to stop at: braking would only park it past the line.
         distance = red_light.distance_to_stop_line
-        t = params.dt * np.arange(n + 1)
         eps = 1e-9
         rows = (t >= red_light.red_start - eps) & (t <= red_light.red_end + eps)
         rows[0] = False  # x(0) is measured, not decided
@@ -389,6 +405,7 @@ def make_ocp_data(
         desired_speed=min(max(float(desired_speed), params.speed_min), params.speed_max),
         grade=float(grade),
         lead_present=bool(lead_present),
+        gap_rows=gap_rows,
         stop_line_rows=rows,
         red_rest=float(red_rest),
     )

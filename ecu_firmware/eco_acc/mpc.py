@@ -122,7 +122,7 @@ class _NativeSqp:
         self._info = np.zeros(N_INFO)
         self._lmask_base, self._umask = _base_masks(params)
         self._lmask = self._lmask_base.copy()
-        self._mask_key: tuple[bool, bool, bytes] | None = None
+        self._mask_key: tuple[bytes, bool, bytes] | None = None
 
         def ptr(a: np.ndarray) -> ctypes.c_void_p:
             return ctypes.c_void_p(a.ctypes.data)
@@ -175,7 +175,7 @@ class _NativeSqp:
         p = self._p
         p[: n + 1] = data.lead_forecast
         p[n + 1 :] = (data.grade, data.desired_speed, data.red_rest)
-        key = (data.lead_present, data.red_rest > 0.0, data.stop_line_rows.tobytes())
+        key = (data.gap_rows.tobytes(), data.red_rest > 0.0, data.stop_line_rows.tobytes())
         same_rows = key == self._mask_key
         if not same_rows:
             _set_masks(self._lmask, self._lmask_base, data)
@@ -250,14 +250,14 @@ def _base_masks(params: MpcParams) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _set_masks(lmask: np.ndarray, base: np.ndarray, data: OcpData) -> None:
-    """Lower-bound masks of this call: gap rows and the coasting set only with a lead, the
-    stop-line rows inside the red window, its terminal set if red outlasts the horizon."""
+    """Lower-bound masks of this call: the gap rows where ``data.gap_rows`` says (with a
+    lead, from ``gap_rows_from`` ahead) and the coasting set with a lead, the stop-line rows
+    inside the red window, its terminal set if red outlasts the horizon."""
     n = len(data.stop_line_rows) - 1
     lmask[:] = base
-    gap = 1.0 if data.lead_present else 0.0
-    lmask[5 : 4 * n : 4] = gap  # gap rows of stages 1..N-1
-    lmask[4 * n] = gap  # terminal gap
-    lmask[4 * n + 3] = gap  # coasting set
+    lmask[5 : 4 * n : 4] = data.gap_rows[1:n]  # gap rows of stages 1..N-1
+    lmask[4 * n] = float(data.gap_rows[n])  # terminal gap
+    lmask[4 * n + 3] = float(data.gap_rows[n])  # coasting set (with a lead)
     lmask[3 : 4 * n : 4] = data.stop_line_rows[:n]
     lmask[4 * n + 2] = float(data.stop_line_rows[n])
     lmask[4 * n + 4] = 1.0 if data.red_rest > 0.0 else 0.0
