@@ -20,6 +20,7 @@ from ecu_firmware.mab.longitudinal import (
     LongState,
     longitudinal_step,
     mpc_input,
+    standstill_hold,
 )
 from tests.urban_sim import Lead, World, simulate
 
@@ -185,6 +186,42 @@ def test_the_solve_budget_applies_in_real_time_only_unless_given(
     args = parser.parse_args([*argv, "--controller", "baseline"])
     args.virtual_time = virtual
     assert app.from_arguments(Matrix.load(), args).config.solve_budget == budget
+
+
+STOPPED = replace(INPUTS, speed=0.2, lead_distance=6.5, lead_speed=0.0, forecast=np.zeros(24))
+
+
+@pytest.mark.parametrize(
+    ("change", "holding", "held"),
+    [
+        ({}, False, True),  # slow, close behind a stopped lead: the hold begins
+        ({"speed": 0.4}, False, False),  # still rolling
+        ({"lead_distance": 8.5}, False, False),  # more than hold_gap beyond d0: close up first
+        ({"lead_speed": 0.4}, False, False),  # the lead is still rolling
+        ({"lead_speed": 0.4}, True, True),  # ... but a held ego waits for it to drive off
+        ({"lead_speed": 0.6}, True, False),  # it drives off
+        ({"lead_present": False}, True, False),  # it is gone
+        ({"speed": 3.0, "lead_distance": 30.0}, True, True),  # held: released only by the lead
+    ],
+)
+def test_standstill_hold_begins_behind_a_stopped_lead_and_ends_when_it_drives_off(
+    change: dict[str, float], holding: bool, held: bool
+) -> None:
+    assert standstill_hold(holding, replace(STOPPED, **change), CONFIG) is held
+
+
+def test_while_held_the_mpc_solves_but_its_command_is_the_hold() -> None:
+    solve = solver(result())
+    state, command = longitudinal_step(LongState(), STOPPED, 1.0, solve, CONFIG)
+    assert state.holding and len(solve.seen) == 1  # type: ignore[attr-defined]  # solved all the same
+    assert command.traction == 0.0 and command.brake == -CONFIG.hold_decel * CONFIG.mass
+    assert not command.fallback and command.status == SolverStatus.OK
+    trouble = solver(result(SolverStatus.MAX_ITER))  # solver trouble: still held
+    _, command = longitudinal_step(state, STOPPED, 1.1, trouble, CONFIG)
+    assert command.traction == 0.0 and command.brake == -CONFIG.hold_decel * CONFIG.mass
+    moving = replace(STOPPED, lead_speed=2.0, forecast=np.full(24, 2.0))
+    state, command = longitudinal_step(state, moving, 1.2, solver(result()), CONFIG)
+    assert not state.holding and command.traction == 1000.0  # the MPC's own command again
 
 
 # --- steady following behind a noisy radar track (tests/urban_sim.py, the real plant) ------

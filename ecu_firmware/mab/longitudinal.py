@@ -31,6 +31,14 @@ worst case is no longer survivable. Measured with SUMO traffic (urban seed 1, vi
 5 cut-ins): friction braking 129.5 → 0.8 kJ, energy 153.4 → 136.6 Wh/km, the smallest
 margin to d_min behind moving traffic −0.36 → −0.26 m.
 
+Standstill hold (ISO 22179 FSRA: stop behind a stopped target and stay stopped): once the ego
+is slower than ``hold_speed`` behind a lead slower than that, within ``hold_gap`` of d0, the
+command is traction 0 and a braking force of ``hold_decel`` until the lead drives off faster
+than ``hold_release_speed`` or is gone. The MPC keeps solving (its status, plan and warm start
+stay current) but its command is not applied. Without it the MPC crept towards d0 at ~0.1 m/s
+(its speed cost pulls towards v_des, d0 is a soft row): "stops behind the lead" failed in
+the catalogue's fsra_stop_and_go (0.11 m/s against 0.1).
+
 Worst-case lead (no V2V, the paper's urban assumption "the front vehicle can fully
 decelerate at any moment until it reaches a full stop"): when EPC_Lead comes from radar
 alone, the gap given to the MPC is shortened by :func:`worst_case_gap_margin`, the amount by
@@ -98,6 +106,10 @@ class LongConfig:
     cut_in_jump: float = 3.0  # m the gap shrinks in one period when a vehicle cuts in
     cut_in_recovery: float = 0.5  # m/s at which the ego opens the gap after a cut-in
     cut_in_floor: float = 2.0  # m kept beyond the worst-case stop for the relief to apply
+    hold_speed: float = 0.3  # m/s: slower than this behind a lead this slow, the hold begins
+    hold_gap: float = 3.0  # m beyond d0 within which the hold begins
+    hold_release_speed: float = 0.5  # m/s of the lead that ends the hold
+    hold_decel: float = 1.5  # m/s² of braking force while held (a 10 % grade needs ~1 m/s²)
     model: MpcParams = field(default_factory=MpcParams)  # d_min rule, stopping distance
     eco: EcoSpeedConfig = field(default_factory=EcoSpeedConfig)  # green wave, pulse and glide
 
@@ -143,6 +155,7 @@ class LongState:
     glide: GlideMode = GlideMode.OFF
     relief: float = 0.0  # m added to the gap after a cut-in (see the module docstring)
     last_gap: float | None = None  # measured lead distance at the previous period
+    holding: bool = False  # standstill hold behind a stopped lead (see the module docstring)
 
 
 Solver = Callable[[MpcInput], MpcResult]
@@ -278,7 +291,22 @@ def prepare(
     if lost_light is not None:
         return replace(state, glide=GlideMode.OFF), lost_light
     state, inp = cut_in_relief(state, mpc_input(inputs, config), inputs, config)
+    state = replace(state, holding=standstill_hold(state.holding, inputs, config))
     return eco_reference(state, inp, inputs, config)
+
+
+def standstill_hold(holding: bool, inputs: LongInputs, config: LongConfig) -> bool:
+    """Whether the standstill hold is on this period (see the module docstring)."""
+    assert inputs.speed is not None
+    if not inputs.lead_present or inputs.lead_speed > config.hold_release_speed:
+        return False
+    if holding:
+        return True
+    return (
+        inputs.speed < config.hold_speed
+        and inputs.lead_speed < config.hold_speed
+        and inputs.lead_distance < config.model.d_min_standstill + config.hold_gap
+    )
 
 
 def take_up(
@@ -294,12 +322,16 @@ def take_up(
         traction, brake = result.traction_force, result.brake_force
         if now > released:
             traction, brake = _planned_input(plan, now, config)
+        if state.holding:
+            traction, brake = 0.0, -config.hold_decel * config.mass
         command = LongCommand(
             traction, brake, False, int(result.status), result.iterations, result.solve_time
         )
         return replace(state, plan=plan), command
     status = OVERRUN if overrun else int(result.status)
     traction, brake = plan_hold_command(state, now, config)
+    if state.holding:  # standing behind a stopped lead: stay stopped whatever the plan said
+        traction, brake = 0.0, -config.hold_decel * config.mass
     command = LongCommand(traction, brake, True, status, result.iterations, result.solve_time)
     return state, command
 
