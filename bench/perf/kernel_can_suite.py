@@ -28,6 +28,7 @@ from typing import Any
 import can
 from can.interfaces.socketcan import SocketcanBus
 
+from bench.harness.recorder import deepen_receive_queue
 from bench.kernel_can import guest
 from bench.perf.bus_bench import EmbeddedFactory, measure_rtt, measure_throughput
 from bench.perf.report import Row
@@ -47,14 +48,11 @@ class SocketcanFactory:
 
     def __call__(self) -> can.BusABC:
         bus = _PatientSocketcan(channel=self.channel)
-        for option in (getattr(socket, "SO_RCVBUFFORCE", None), socket.SO_RCVBUF):
-            if option is None:
-                continue
-            try:
-                bus.socket.setsockopt(socket.SOL_SOCKET, option, RECEIVE_QUEUE)
-                break
-            except OSError:
-                continue
+        # Not getattr(socket, "SO_RCVBUFFORCE", None): Python's socket module has no such
+        # name, so that skipped the forced size and the kernel capped the queue at rmem_max
+        # (~400 frames): two of four flood receivers lost ~200 frames each in the guest when
+        # the host took its CPU away.
+        deepen_receive_queue(bus, RECEIVE_QUEUE)
         return bus
 
 
