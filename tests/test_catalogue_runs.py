@@ -2,10 +2,10 @@
 (deterministic), judged by the case's criteria. A case the controller fails today is an
 expected failure with the reason measured (strict: a fix makes the test say so).
 
-Six cases run here, chosen to cover the vocabulary: a swept SpeedAction (the lead brakes
+Seven cases run here, chosen to cover the vocabulary: a swept SpeedAction (the lead brakes
 at 3 m/s²), a curve (ISO 15622 class II), a LaneChangeAction on a distance trigger (R157
-cut-in), steady following at 25 m/s, a stationary target and the driver's set-speed script
-(ENV_DriverInput; both known failures).
+cut-in), steady following at 25 m/s, stop and go (the standstill hold), a stationary target
+and the driver's set-speed script (ENV_DriverInput; both known failures).
 ``canloop catalogue --run --sweep`` runs the whole catalogue (README).
 """
 
@@ -47,6 +47,8 @@ CASES = [
     # At 25 m/s: failed (lateral oscillation, a roadside post taken for the lead, fallback
     # braking) until the lane keeper's gains were scheduled with speed.
     pytest.param("acc_steady_follow", None, id="acc_steady_follow"),
+    # Stop and go: crept towards the stopped lead at 0.11 m/s until the MAB's standstill hold.
+    pytest.param("fsra_stop_and_go", None, id="fsra_stop_and_go"),
     pytest.param(
         "acc_approach_stopped",
         None,
