@@ -15,12 +15,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 
+from bench.harness.recorder import RECEIVE_QUEUE_BYTES
 from bench.kernel_can.gateway import gateway_rules
 from canloop.com.matrix import Matrix
 from canloop.lifeline import end_process
 
 CAN_PROC = Path("/proc/net/can")
-RECEIVE_QUEUE = 8 * 1024 * 1024  # bytes, for candump -r
 # How long a Python process (a node, canloop record) may take to come up. In a quiet guest
 # `canloop --help` took 11.6 s before its imports were made lazy (2.5 s on the host); with
 # the host busy the guest is several times slower again.
@@ -133,7 +133,7 @@ class Candump:
             # stdbuf -oL: each line reaches the file when candump writes it, so the marker
             # can be seen there (stdout to a file is otherwise block-buffered).
             [
-                need("stdbuf"), "-oL", need("candump"), "-L", "-r", str(RECEIVE_QUEUE),
+                need("stdbuf"), "-oL", need("candump"), "-L", "-r", str(RECEIVE_QUEUE_BYTES),
                 *self.options, self.interface,
             ],
             stdout=self._stream,

@@ -75,16 +75,10 @@ class LinkConfig:
 
     @classmethod
     def from_json(cls, text: str) -> LinkConfig:
-        raw = json.loads(text)
-        return cls(
-            latency=raw["latency"],
-            jitter=raw["jitter"],
-            loss=raw["loss"],
-            outages=tuple((a, b) for a, b in raw["outages"]),
-            seed=raw["seed"],
-            tamper=raw["tamper"],
-            windows=tuple(LinkWindow(**w) for w in raw["windows"]),
-        )
+        raw = json.loads(text)  # to_json's: JSON lists back to the tuples they were
+        raw["outages"] = tuple((a, b) for a, b in raw["outages"])
+        raw["windows"] = tuple(LinkWindow(**w) for w in raw["windows"])
+        return cls(**raw)
 
     def describe(self) -> str:
         outages = ",".join(f"outage={a:g}+{b - a:g}" for a, b in self.outages)

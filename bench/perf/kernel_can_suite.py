@@ -34,7 +34,6 @@ from bench.perf.bus_bench import EmbeddedFactory, measure_rtt, measure_throughpu
 from bench.perf.report import Row
 
 INTERFACE = "vcan0"
-RECEIVE_QUEUE = 8 * 1024 * 1024  # bytes: a flood must not overrun a receiver's socket queue
 GUEST_TIMEOUT_S = 900.0
 
 
@@ -52,7 +51,7 @@ class SocketcanFactory:
         # name, so that skipped the forced size and the kernel capped the queue at rmem_max
         # (~400 frames): two of four flood receivers lost ~200 frames each in the guest when
         # the host took its CPU away.
-        deepen_receive_queue(bus, RECEIVE_QUEUE)
+        deepen_receive_queue(bus)  # the recorder's 8 MiB: a flood must not overrun it
         return bus
 
 

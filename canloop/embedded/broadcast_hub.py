@@ -308,7 +308,7 @@ class Hub:
         if client.deaf:
             return
         client.deaf = True
-        client.frames_dropped += len(client.outq)
+        client.frames_dropped += client.queued_bytes // wire.RECORD_SIZE
         client.outq.clear()
         client.queued_bytes = 0
         self._update_receivers()

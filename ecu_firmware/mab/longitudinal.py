@@ -258,6 +258,11 @@ def bounded_deceleration(config: LongConfig) -> tuple[float, float]:
     return 0.0, -config.fallback_decel * config.mass
 
 
+def standstill_command(config: LongConfig) -> tuple[float, float]:
+    """The standstill hold's command: no traction, ``hold_decel`` of braking force."""
+    return 0.0, -config.hold_decel * config.mass
+
+
 def track_light(
     state: LongState, inputs: LongInputs, now: float, config: LongConfig
 ) -> tuple[LongState, LongCommand | None]:
@@ -323,7 +328,7 @@ def take_up(
         if now > released:
             traction, brake = _planned_input(plan, now, config)
         if state.holding:
-            traction, brake = 0.0, -config.hold_decel * config.mass
+            traction, brake = standstill_command(config)
         command = LongCommand(
             traction, brake, False, int(result.status), result.iterations, result.solve_time
         )
@@ -331,7 +336,7 @@ def take_up(
     status = OVERRUN if overrun else int(result.status)
     traction, brake = plan_hold_command(state, now, config)
     if state.holding:  # standing behind a stopped lead: stay stopped whatever the plan said
-        traction, brake = 0.0, -config.hold_decel * config.mass
+        traction, brake = standstill_command(config)
     command = LongCommand(traction, brake, True, status, result.iterations, result.solve_time)
     return state, command
 
