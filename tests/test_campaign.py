@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import os
 import signal
 import subprocess
@@ -20,7 +21,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench.campaign.plots import coordinates, grid_axes, pass_grid
+from bench.campaign.plots import coordinates, grid_axes, pass_grid, write_plots
 from bench.campaign.progress import CampaignProgress
 from bench.campaign.runner import Progress, make_row, prune, read_rows, run_campaign
 from bench.campaign.spec import Campaign, CampaignError, RunSpec, expand, load
@@ -209,6 +210,20 @@ def test_the_report_links_its_pictures(tmp_path: Path) -> None:
     assert (tmp_path / "grid.png").stat().st_size > 1000
     report = (tmp_path / "campaign.md").read_text()
     assert "![distributions](distributions.png)" in report and "![grid](grid.png)" in report
+
+
+def test_a_criterion_measured_infinite_is_counted_not_plotted(tmp_path: Path) -> None:
+    """A gap margin with no moving lead is inf: the histogram takes the finite values (it
+    raised on inf, found by canloop compare on an empty corridor)."""
+    rows = _grid_rows()
+    for row in rows[:2]:
+        row["measured:gap"] = math.inf
+    rows[2]["measured:gap"] = math.nan
+    written = write_plots(rows, tmp_path)
+    assert tmp_path / "distributions.png" in written
+    assert (tmp_path / "distributions.png").stat().st_size > 1000
+    only_inf = [{**row, "measured:gap": math.inf} for row in rows]
+    assert tmp_path / "distributions.png" in write_plots(only_inf, tmp_path)
 
 
 def _campaign_file(tmp_path: Path) -> Path:

@@ -78,10 +78,17 @@ def _distributions(rows: Sequence[dict[str, Any]], columns: list[str], path: Pat
     for panel, column in zip(axes.flat, columns, strict=False):
         name = column.removeprefix("measured:")
         verdict = f"criterion:{name}"
-        ok = [r[column] for r in rows if r.get(column) is not None and r.get(verdict)]
-        bad = [r[column] for r in rows if r.get(column) is not None and not r.get(verdict)]
+        # An infinite measure (no moving lead: no gap margin) has no place on an axis: the
+        # panel counts those runs in its title instead.
+        found = [r for r in rows if r.get(column) is not None]
+        finite = [r for r in found if math.isfinite(r[column])]
+        ok = [r[column] for r in finite if r.get(verdict)]
+        bad = [r[column] for r in finite if not r.get(verdict)]
         panel.hist([ok, bad], bins=min(20, max(3, len(ok) + len(bad))), stacked=True,
                    color=["tab:green", "tab:red"], label=["passed", "failed"])  # fmt: skip
+        unplotted = len(found) - len(finite)
+        if unplotted:
+            name += f" ({unplotted} not finite)"
         panel.set_title(name, fontsize=9)
         panel.set_ylabel("runs")
     for panel in list(axes.flat)[len(columns) :]:

@@ -38,6 +38,7 @@ from typing import Any
 from bench.campaign.spec import Campaign, RunSpec
 from bench.campaign.tables import write_tables
 from bench.trace.reading import read_trace
+from canloop.busspec import BusSpec
 from canloop.lifeline import child_environment
 
 KEEP = ("failing", "all")
@@ -69,15 +70,21 @@ def run_campaign(
     executor: str = "ray",
     address: str | None = None,
     on_progress: Callable[[Progress], None] | None = None,
+    bus: BusSpec | None = None,
 ) -> list[dict[str, Any]]:
     """Run every run of ``campaign`` not yet finished in ``out``; every row, in matrix order.
 
     ``executor``: "ray", each run a Ray task (a local Ray instance of ``workers`` CPUs, or
-    the cluster at ``address``), or "local", a pool of ``workers`` threads here."""
+    the cluster at ``address``), or "local", a pool of ``workers`` threads here.
+    ``bus``: an embedded bus gives each run its own bus named after it (the default); any
+    other (vcan, a real interface) is this machine's one bus, for one run at a time here."""
     if keep not in KEEP:
         raise ValueError(f"keep must be one of {KEEP}, not {keep!r}")
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {EXECUTORS}, not {executor!r}")
+    if bus is not None and not bus.is_embedded and (executor != "local" or workers != 1):
+        raise ValueError(f"runs on {bus} go one at a time on this machine (executor local, "
+                         "1 worker)")  # fmt: skip
     out = out.resolve()  # a Ray worker's working folder is not necessarily ours
     (out / "runs").mkdir(parents=True, exist_ok=True)
     (out / "campaign.json").write_text(json.dumps(_manifest(campaign), indent=1))
@@ -85,9 +92,9 @@ def run_campaign(
     todo = [r for r in campaign.runs if r.key not in done]
     started = time.monotonic()
     if executor == "local":
-        results = _in_threads(todo, out, keep, timeout, workers)
+        results = _in_threads(todo, out, keep, timeout, workers=workers, bus=bus)
     else:
-        results = _on_ray(todo, out, keep, timeout, workers=workers, address=address)
+        results = _on_ray(todo, out, keep, timeout, workers=workers, address=address, bus=bus)
     try:
         for finished, row in enumerate(results, start=1):
             if on_progress is not None:
@@ -101,12 +108,12 @@ def run_campaign(
 
 
 def _in_threads(
-    todo: list[RunSpec], out: Path, keep: str, timeout: float, workers: int
+    todo: list[RunSpec], out: Path, keep: str, timeout: float, *, workers: int, bus: BusSpec | None
 ) -> Generator[dict[str, Any]]:
     """Rows as the runs finish, from a pool of threads each waiting on its run's process."""
     with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
         pending: set[Future[dict[str, Any]]] = {
-            pool.submit(run_one, run, out, keep=keep, timeout=timeout) for run in todo
+            pool.submit(run_one, run, out, keep=keep, timeout=timeout, bus=bus) for run in todo
         }
         try:
             while pending:
@@ -126,6 +133,7 @@ def _on_ray(
     *,
     workers: int,
     address: str | None,
+    bus: BusSpec | None,
 ) -> Generator[dict[str, Any]]:
     """Rows as the runs finish, each run a Ray task (one CPU each). A task whose worker dies
     loses only its run: it leaves no row, is reported, and runs again on a rerun."""
@@ -142,7 +150,7 @@ def _on_ray(
     try:
         decorate: Any = ray.remote(num_cpus=1, max_retries=0)  # its stubs want no arguments
         task = decorate(run_one)
-        runs = {task.remote(run, out, keep=keep, timeout=timeout): run for run in todo}
+        runs = {task.remote(run, out, keep=keep, timeout=timeout, bus=bus): run for run in todo}
         pending = list(runs)
         while pending:
             complete, pending = ray.wait(pending, num_returns=1)
@@ -160,16 +168,17 @@ def _on_ray(
         ray.shutdown()
 
 
-def run_one(run: RunSpec, out: Path, *, keep: str, timeout: float) -> dict[str, Any]:
+def run_one(
+    run: RunSpec, out: Path, *, keep: str, timeout: float, bus: BusSpec | None = None
+) -> dict[str, Any]:
     """One run into ``out/runs/<key>``; its row (also written there, last)."""
     folder = out / "runs" / run.key
     if folder.exists():
         shutil.rmtree(folder)  # an unfinished earlier try: it starts again from nothing
     run_dir = folder / "run"
     folder.mkdir(parents=True)
-    bus = f"canloop:cmp{uuid.uuid4().hex[:10]}"
     argv = [sys.executable, "-m", "bench.cli", "run", *run.cli_arguments(), "--out",
-            str(run_dir), "--bus", bus]  # fmt: skip
+            str(run_dir), "--bus", run_bus(bus)]  # fmt: skip
     started = time.monotonic()
     with (folder / "output.txt").open("wb") as output:
         try:
@@ -194,6 +203,16 @@ def run_one(run: RunSpec, out: Path, *, keep: str, timeout: float) -> dict[str, 
         prune(run_dir)
     _write_atomically(folder / "row.json", json.dumps(row, indent=1))
     return row
+
+
+def run_bus(bus: BusSpec | None) -> str:
+    """The bus of one run: a fresh embedded bus (its name prefixed with the given one's), so
+    that runs side by side never share one; any other bus as it is."""
+    if bus is not None and not bus.is_embedded:
+        return str(bus)
+    if bus is None:
+        bus = BusSpec("canloop", "cmp")
+    return str(BusSpec("canloop", f"{bus.channel}{uuid.uuid4().hex[:10]}", bus.options))
 
 
 def trace_digest(path: Path) -> str:

@@ -61,6 +61,8 @@ class RunSpec:
     duration: float | None = None
     #: how the nodes run; not part of the key, since both give the same trace
     execution: str = "process"
+    #: a DBC other than the bench's own (its content is part of the key)
+    dbc: Path | None = None
 
     def cli_arguments(self) -> list[str]:
         """The ``canloop run`` arguments of this run (without --out and --bus)."""
@@ -75,6 +77,8 @@ class RunSpec:
             args += ["--faults", str(self.faults)]
         if self.duration is not None:
             args += ["--duration", f"{self.duration:g}"]
+        if self.dbc is not None:
+            args += ["--dbc", str(self.dbc)]
         return args
 
     def params(self) -> list[tuple[str, str]]:
@@ -124,9 +128,7 @@ def expand(raw: Mapping[str, Any], path: Path) -> Campaign:
     clock = raw.get("clock", "virtual")
     if clock not in CLOCKS:
         raise fail("clock", f"{clock!r}: want one of {', '.join(CLOCKS)}")
-    # Virtual time runs co-scheduled unless the file says otherwise: one process per run,
-    # the same trace, less CPU. Real time needs a process per node.
-    execution = raw.get("execution", "co-scheduled" if clock == "virtual" else "process")
+    execution = raw.get("execution", default_execution(clock))
     if execution not in EXECUTIONS:
         raise fail("execution", f"{execution!r}: want one of {', '.join(EXECUTIONS)}")
     if execution == "co-scheduled" and clock != "virtual":
@@ -176,16 +178,38 @@ def expand(raw: Mapping[str, Any], path: Path) -> Campaign:
                 f"{n}={v}" for n, v in zip(param_names, param_values, strict=True)
             )
         try:
-            configured = SCENARIOS[name].configure(values)
+            run = make_run(
+                name, values, plan=plan, clock=clock, duration=duration, execution=execution
+            )
         except ScenarioOptionError as exc:
             raise fail("options" if "param" not in str(exc) else "params", str(exc)) from None
-        chosen = {k: str(v) for k, v in configured.values.items() if k in values}
-        key = run_key(name, chosen, plan, clock, duration)
-        run = RunSpec(
-            key, name, chosen, plan, clock, None if duration is None else float(duration), execution
-        )
         runs.setdefault(run.key, run)  # the same run twice (e.g. 1.0 and 1) is one run
     return Campaign(path, name, clock, tuple(runs.values()))
+
+
+def make_run(
+    scenario: str,
+    values: Mapping[str, str],
+    *,
+    plan: Path | None,
+    clock: str,
+    duration: float | None,
+    execution: str,
+    dbc: Path | None = None,
+) -> RunSpec:
+    """One run, its option values checked by the scenario itself (ScenarioOptionError) and
+    written as the scenario reads them back, so 1.0 and 1 give one key."""
+    configured = SCENARIOS[scenario].configure(values)
+    chosen = {k: str(v) for k, v in configured.values.items() if k in values}
+    key = run_key(scenario, chosen, plan, clock, duration=duration, dbc=dbc)  # as given
+    seconds = None if duration is None else float(duration)
+    return RunSpec(key, scenario, chosen, plan, clock, seconds, execution, dbc)
+
+
+def default_execution(clock: str) -> str:
+    """Virtual time runs co-scheduled: one process per run, the same trace, less CPU. Real
+    time needs a process per node."""
+    return "co-scheduled" if clock == "virtual" else "process"
 
 
 def run_key(
@@ -193,17 +217,24 @@ def run_key(
     values: Mapping[str, str],
     plan: Path | None,
     clock: str,
+    *,
     duration: float | None = None,
+    dbc: Path | None = None,
 ) -> str:
-    """A stable 12-hex-digit key of what a run runs: the fault plan by its content, so a
-    moved campaign folder keeps its keys."""
+    """A stable 12-hex-digit key of what a run runs: the fault plan (and a DBC of its own)
+    by content, so a moved campaign folder keeps its keys."""
     content = hashlib.sha256(plan.read_bytes()).hexdigest() if plan is not None else None
-    identity = json.dumps(
-        {"scenario": scenario, "values": dict(sorted(values.items())), "faults": content,
-         "clock": clock, "duration": duration},
-        sort_keys=True,
-    )  # fmt: skip
-    return hashlib.sha256(identity.encode()).hexdigest()[:12]
+    identity: dict[str, Any] = {
+        "scenario": scenario,
+        "values": dict(sorted(values.items())),
+        "faults": content,
+        "clock": clock,
+        "duration": duration,
+    }
+    if dbc is not None:  # only then: the keys of runs on the bench's DBC stay as they were
+        identity["dbc"] = hashlib.sha256(dbc.read_bytes()).hexdigest()
+    identity_text = json.dumps(identity, sort_keys=True)
+    return hashlib.sha256(identity_text.encode()).hexdigest()[:12]
 
 
 def _values(raw: Any, key: str, fail: Any) -> list[str]:

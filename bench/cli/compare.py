@@ -1,34 +1,40 @@
 """``canloop compare urban --seeds 1 2 3 --out DIR``: the eco-ACC against the baseline.
 
-For each seed, ``canloop run urban`` twice through the same plant, traffic, signals and seed
-— ``--controller eco`` and ``--controller baseline`` — each into its own folder
-``DIR/seed-<N>-<controller>`` (trace, summary.json, report.png, logs; console output in
-``DIR/seed-<N>-<controller>.console.log``). Then DIR/comparison.md and DIR/comparison.json:
-per seed energy per km, travel time, stops and criteria; the averages; the relative energy
-saving and travel-time increase (bench.analysis.comparison). Exit code 0 when every run was judged
-(the figures exist), whatever they say; 1 otherwise; 2 for bad options.
+A campaign preset (bench.campaign.presets): for each seed, ``canloop run urban`` twice
+through the same plant, traffic, signals and seed — ``--controller eco`` and ``--controller
+baseline`` — as the runs of a campaign in DIR, with everything a campaign folder has
+(``runs/<key>/``, results.csv and .parquet, campaign.md, the plots). Each run's folder is
+also ``DIR/seed-<N>-<controller>`` (trace, summary.json, report.png, logs; its console
+output ``DIR/seed-<N>-<controller>.console.log``), links into ``runs/``. Then
+DIR/comparison.md and DIR/comparison.json: per seed energy per km, travel time, stops and
+criteria; the averages; the relative energy saving and travel-time increase
+(bench.analysis.comparison). Exit code 0 when every run was judged (the figures exist),
+whatever they say; 1 otherwise; 2 for bad options.
 
-Each run is a child ``canloop run`` process. ``--jobs 2`` runs two at once, each on its own
-embedded bus (``--bus canloop:NAME`` → ``canloop:NAME-<seed>-<controller>``); with virtual
-time the results do not depend on it.
+Each run is a child ``canloop run`` process, on a local pool (default) or as Ray tasks
+(``--executor ray``); ``--jobs 2`` runs two at once, each on its own embedded bus (named
+after ``--bus canloop:NAME``); with virtual time the results do not depend on it. A rerun
+into the same DIR runs only the runs that did not finish.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from bench.analysis.comparison import BASELINE, ECO, RunRow, compare, markdown, row_from_summary
+from bench.analysis.comparison import RunRow, compare, markdown, row_from_summary
+from bench.campaign.presets import ComparedRun, compare_campaign
+from bench.campaign.progress import CampaignProgress
+from bench.campaign.runner import EXECUTORS, KEEP, finished_keys, run_campaign
 from bench.harness.run import TRACES_DIR, new_run_dir
 from bench.scenarios import SCENARIOS
+from bench.scenarios.base import ScenarioOptionError
 from canloop import DEFAULT_DBC
-from canloop.busspec import DEFAULT_BUS_SPEC, BusSpec, BusSpecError, parse_bus_spec
+from canloop.busspec import DEFAULT_BUS_SPEC, BusSpecError, parse_bus_spec
 
 # The catalogue's cases compare controllers per case instead: canloop catalogue --controller.
 COMPARABLE = tuple(
@@ -45,15 +51,28 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     parser.add_argument("scenario", choices=COMPARABLE)
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     parser.add_argument(
-        "--out", type=Path, default=None, help="folder (must not exist or be empty)"
+        "--out",
+        type=Path,
+        default=None,
+        help="folder (new, empty, or an earlier comparison's, which is resumed)",
     )
     parser.add_argument("--bus", default=DEFAULT_BUS_SPEC, help="bus spec (default %(default)s)")
     parser.add_argument("--dbc", default=str(DEFAULT_DBC))
     parser.add_argument("--clock", choices=("real", "virtual"), default="real")
     parser.add_argument("--signals", default=None, help="plan | events:FILE | events:sample")
     parser.add_argument(
-        "--jobs", type=int, default=1, help="runs at once (embedded bus only; default 1)"
+        "--jobs",
+        "--workers",
+        type=int,
+        default=1,
+        help="runs at once (embedded bus only; default 1)",
     )
+    parser.add_argument("--executor", choices=EXECUTORS, default="local",
+                        help="local: a pool of threads here (default); ray: each run a Ray "
+                             "task")  # fmt: skip
+    parser.add_argument("--address", default=None, help="with --executor ray: join this cluster")
+    parser.add_argument("--keep", choices=KEEP, default="all",
+                        help="whose traces and logs to keep (default: every run's)")  # fmt: skip
     parser.add_argument("--duration", type=float, default=None, help="max seconds in RUN")
     parser.add_argument(
         "--cloud",
@@ -70,87 +89,39 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     parser.set_defaults(func=run)
 
 
-@dataclass(frozen=True)
-class PlannedRun:
-    seed: int
-    controller: str
-    folder: Path
-    bus: str
-
-    @property
-    def console(self) -> Path:
-        """The child's console output, next to its run folder (which must start empty)."""
-        return self.folder.with_name(f"{self.folder.name}.console.log")
-
-
-def plan_runs(seeds: list[int], out: Path, bus: BusSpec, *, parallel: bool) -> list[PlannedRun]:
-    """Eco then baseline for each seed; own bus names only when runs overlap."""
-    planned = []
-    for seed in seeds:
-        for controller in (ECO, BASELINE):
-            spec = bus
-            if parallel:
-                spec = BusSpec(bus.interface, f"{bus.channel}-{seed}-{controller}", bus.options)
-            planned.append(
-                PlannedRun(seed, controller, out / f"seed-{seed}-{controller}", str(spec))
-            )
-    return planned
-
-
-def _command(args: argparse.Namespace, planned: PlannedRun) -> list[str]:
-    command = [
-        sys.executable, "-m", "bench.cli", "run", args.scenario,
-        "--out", str(planned.folder),
-        "--seed", str(planned.seed),
-        "--controller", planned.controller,
-        "--clock", args.clock,
-        "--bus", planned.bus,
-        "--dbc", args.dbc,
-    ]  # fmt: skip
-    if args.signals is not None:
-        command += ["--signals", args.signals]
-    if args.duration is not None:
-        command += ["--duration", str(args.duration)]
-    for option in ("traffic", "exec"):
-        if getattr(args, option) is not None:
-            command += [f"--{option}", getattr(args, option)]
-    if planned.controller == ECO:
-        for option in ("cloud", "link"):
-            if getattr(args, option) is not None:
-                command += [f"--{option}", getattr(args, option)]
-    elif any(o.name == "cloud" for o in SCENARIOS[args.scenario].options):
-        command += ["--cloud", "off"]  # the baseline's IDM takes no plan: no planner for it
-    return command
-
-
-def _execute(args: argparse.Namespace, planned: PlannedRun) -> tuple[RunRow, float]:
-    started = time.monotonic()
-    with planned.console.open("w") as console:
-        subprocess.run(
-            _command(args, planned),
-            stdout=console,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            check=False,
-        )
-    wall = time.monotonic() - started
-    summary_path = planned.folder / "summary.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-    if not summary:
-        summary = {"aborted": f"no summary.json; see {planned.console}"}
-    row = row_from_summary(
-        summary, seed=planned.seed, controller=planned.controller, run_dir=planned.folder
-    )
-    return row, wall
-
-
 def _prepare(out: Path | None, scenario: str) -> Path:
+    """The comparison's folder: new, empty, or an earlier one's (campaign.json), resumed."""
     if out is None:
         return new_run_dir(TRACES_DIR, f"compare-{scenario}")
-    if out.exists() and any(out.iterdir()):
-        raise FileExistsError(f"--out {out} exists and is not empty")
+    if out.exists() and any(out.iterdir()) and not (out / "campaign.json").is_file():
+        raise FileExistsError(f"--out {out} exists and is not empty (nor a comparison's folder)")
     out.mkdir(parents=True, exist_ok=True)
     return out
+
+
+def _link_run_folders(out: Path, compared: tuple[ComparedRun, ...]) -> None:
+    """``seed-N-CONTROLLER`` and its ``.console.log``: links to the campaign's run folder and
+    output, the names a comparison's runs have always had."""
+    for c in compared:
+        folder = f"runs/{c.run.key}"
+        for name, target in (
+            (c.name, f"{folder}/run"),
+            (f"{c.name}.console.log", f"{folder}/output.txt"),
+        ):
+            link = out / name
+            if link.is_symlink() or link.exists():
+                link.unlink()
+            link.symlink_to(target)
+
+
+def _table_row(out: Path, c: ComparedRun) -> RunRow:
+    summary_path = out / "runs" / c.run.key / "run" / "summary.json"
+    summary: dict[str, Any] = {}
+    if summary_path.is_file():
+        summary = json.loads(summary_path.read_text())
+    if not summary:
+        summary = {"aborted": f"no summary.json; see {out / f'{c.name}.console.log'}"}
+    return row_from_summary(summary, seed=c.seed, controller=c.controller, run_dir=out / c.name)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -160,40 +131,55 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--jobs {args.jobs}: must be at least 1")
         if args.jobs > 1 and not bus.is_embedded:
             raise ValueError(f"--jobs {args.jobs}: parallel runs need the embedded bus, not {bus}")
-        if len(set(args.seeds)) != len(args.seeds):
-            raise ValueError(f"--seeds {args.seeds}: each seed once")
+        if args.executor == "ray" and not bus.is_embedded:
+            raise ValueError(f"--executor ray: runs on {bus} go here, one at a time")
         # Bad options fail here, once, not in every child run.
-        SCENARIOS[args.scenario].configure(
-            {
+        campaign, compared = compare_campaign(
+            args.scenario,
+            args.seeds,
+            clock=args.clock,
+            duration=args.duration,
+            execution=args.exec,
+            options={
                 "signals": args.signals,
                 "cloud": args.cloud,
                 "link": args.link,
                 "traffic": args.traffic,
-            }
+            },
+            dbc=None if Path(args.dbc) == Path(DEFAULT_DBC) else Path(args.dbc).resolve(),
         )
         out = _prepare(args.out, args.scenario)
-    except (BusSpecError, ValueError, FileExistsError) as exc:
+    except (BusSpecError, ScenarioOptionError, ValueError, FileExistsError) as exc:
         print(f"canloop compare: {exc}", file=sys.stderr)
         return 2
-    planned = plan_runs(args.seeds, out, bus, parallel=args.jobs > 1)
     print(
         f"canloop compare {args.scenario}: seeds {args.seeds}, eco and baseline, "
-        f"{args.clock} time, {args.jobs} at a time; output {out}",
+        f"{args.clock} time, {args.jobs} at a time ({args.executor}); output {out}",
         flush=True,
     )
     started = time.monotonic()
-    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        results = list(pool.map(lambda p: _execute(args, p), planned))
-    for (row, wall), p in zip(results, planned, strict=True):
+    _link_run_folders(out, compared)
+    try:
+        already = len(finished_keys(out) & {c.run.key for c in compared})
+        if already:
+            print(f"  {already} of {len(compared)} runs finished before: not run again")
+        with CampaignProgress(len(compared), already) as show:
+            rows = run_campaign(campaign, out, workers=args.jobs, keep=args.keep,
+                                executor=args.executor, address=args.address,
+                                on_progress=show, bus=bus)  # fmt: skip
+    except KeyboardInterrupt:
+        print(f"\ncanloop compare: stopped; rerun with --out {out} to go on", file=sys.stderr)
+        return 130
+    walls = {r["key"]: float(r["wall_s"]) for r in rows}
+    table_rows = [_table_row(out, c) for c in compared]
+    for row, c in zip(table_rows, compared, strict=True):
         state = "judged" if row.judged else f"NOT judged ({row.problem})"
         print(
-            f"  seed {p.seed} {p.controller:<8} {wall:6.1f} s wall  {state}; "
-            f"{row.energy_wh_per_km:.1f} Wh/km, {row.travel_time_s:.1f} s, {row.stops:.0f} stops"
+            f"  seed {c.seed} {c.controller:<8} {walls.get(c.run.key, 0.0):6.1f} s wall  "
+            f"{state}; {row.energy_wh_per_km:.1f} Wh/km, {row.travel_time_s:.1f} s, "
+            f"{row.stops:.0f} stops"
         )
-    comparison = compare([row for row, _wall in results])
-    walls = {
-        f"seed-{p.seed}-{p.controller}": w for (_r, w), p in zip(results, planned, strict=True)
-    }
+    comparison = compare(table_rows)
     record = {
         "scenario": args.scenario,
         "clock": args.clock,
@@ -202,7 +188,12 @@ def run(args: argparse.Namespace) -> int:
         "link": args.link,
         "traffic": args.traffic,
         "jobs": args.jobs,
-        "wall_seconds": {"total": time.monotonic() - started, **walls},
+        "executor": args.executor,
+        "runs": {c.name: c.run.key for c in compared},
+        "wall_seconds": {
+            "total": time.monotonic() - started,
+            **{c.name: walls[c.run.key] for c in compared if c.run.key in walls},
+        },
         **comparison.as_dict(),
     }
     (out / "comparison.json").write_text(json.dumps(record, indent=2, default=str))
@@ -214,5 +205,6 @@ def run(args: argparse.Namespace) -> int:
     )
     (out / "comparison.md").write_text(text)
     print("\n" + text)
-    print(f"comparison {out / 'comparison.md'}\n           {out / 'comparison.json'}")
+    print(f"comparison {out / 'comparison.md'}\n           {out / 'comparison.json'}\n"
+          f"campaign   {out / 'campaign.md'}")  # fmt: skip
     return 0 if comparison.all_judged else 1
