@@ -3,8 +3,14 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
+import pytest
+
+from bench.cli.commands import COMMANDS
+from bench.cli.main import command_of, main
 from tests.nodes import run_cli
 
 
@@ -48,3 +54,37 @@ def test_bad_bus_spec_is_reported_not_raised(tmp_path: Path) -> None:
     assert out.returncode == 2
     assert "unknown interface 'nosuch'" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize("name", sorted(COMMANDS))
+def test_every_command_of_the_table_is_its_module_s_and_has_its_options(
+    name: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as ended:
+        main([name, "--help"])
+    assert ended.value.code == 0
+    usage = capsys.readouterr().out
+    assert usage.startswith(f"usage: canloop {name}") and "options:" in usage
+    assert len(usage.splitlines()) > 3, usage  # the module's own options, not the listing's stub
+
+
+def test_the_command_is_found_past_the_top_level_options() -> None:
+    assert command_of(["--log-level", "INFO", "stats", "x.log"]) == "stats"
+    assert command_of(["--log-level=INFO", "run", "catchup"]) == "run"
+    assert command_of(["--help"]) is None and command_of([]) is None
+    assert command_of(["nosuch", "run"]) is None  # argparse names the bad one
+
+
+def test_a_command_imports_its_own_module_only() -> None:
+    """``canloop stats`` does not pay for the planner's aiohttp or the campaigns' Ray."""
+    probe = (
+        "import sys; from bench.cli.main import main\n"
+        "try:\n    main(['stats', '--help'])\nexcept SystemExit:\n    pass\n"
+        "print(sorted(m for m in sys.modules if m.startswith('bench.cli.')))\n"
+        "print('aiohttp' in sys.modules, 'ray' in sys.modules)"
+    )
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                            check=True, timeout=60)  # fmt: skip
+    modules, heavy = result.stdout.strip().splitlines()[-2:]
+    assert modules == "['bench.cli.commands', 'bench.cli.main', 'bench.cli.stats']"
+    assert heavy == "False False"

@@ -14,10 +14,11 @@ from pathlib import Path
 from bench.campaign.progress import CampaignProgress
 from bench.campaign.runner import EXECUTORS, KEEP, finished_keys, run_campaign
 from bench.campaign.spec import CampaignError, load
+from bench.cli.commands import add_command
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = sub.add_parser("campaign", help="run a campaign file's matrix of runs")
+    parser = add_command(sub, "campaign")
     parser.add_argument("file", type=Path, help="the campaign (TOML, see bench/campaign/spec.py)")
     parser.add_argument("--out", type=Path, default=None,
                         help="campaign folder (default campaigns/<file name>); an existing one "

@@ -22,6 +22,7 @@ from pathlib import Path
 from bench.catalogue.case import Case, case_names, case_path, load_case
 from bench.catalogue.reference_driver import impact_speed_band
 from bench.catalogue.xosc_export import export
+from bench.cli.commands import add_command
 from bench.harness.run import TRACES_DIR, new_run_dir
 from bench.harness.scenario_run import JudgedRun, run_scenario
 from bench.scenarios import SCENARIOS
@@ -31,7 +32,7 @@ from canloop.com.matrix import Matrix
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    parser = sub.add_parser("catalogue", help="list or run the standard test-case catalogue")
+    parser = add_command(sub, "catalogue")
     parser.add_argument("--run", action="store_true", help="run every case (virtual time)")
     parser.add_argument("--sweep", action="store_true", help="with --run: every swept value")
     parser.add_argument("--case", action="append", default=[], help="only this case (repeat)")

@@ -30,6 +30,7 @@ from bench.analysis.comparison import RunRow, compare, markdown, row_from_summar
 from bench.campaign.presets import ComparedRun, compare_campaign
 from bench.campaign.progress import CampaignProgress
 from bench.campaign.runner import EXECUTORS, KEEP, finished_keys, run_campaign
+from bench.cli.commands import add_command
 from bench.harness.run import TRACES_DIR, new_run_dir
 from bench.scenarios import SCENARIOS
 from bench.scenarios.base import ScenarioOptionError
@@ -45,9 +46,7 @@ COMPARABLE = tuple(
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    parser = sub.add_parser(
-        "compare", help="eco-ACC against the baseline controller over several seeds"
-    )
+    parser = add_command(sub, "compare")
     parser.add_argument("scenario", choices=COMPARABLE)
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     parser.add_argument(

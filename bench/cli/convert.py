@@ -16,6 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from bench.cli.commands import add_command
 from bench.trace.reading import read_trace
 from bench.trace.writers import open_writer
 
@@ -24,7 +25,7 @@ SOURCE_SUFFIXES = (*LOSSLESS_SUFFIXES, ".csv")  # CSV: no CAN FD or remote flag 
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    parser = sub.add_parser("convert", help="convert a trace between .log/.asc/.blf/.mcap/.mf4")
+    parser = add_command(sub, "convert")
     parser.add_argument("source", type=Path)
     parser.add_argument("target", type=Path)
     parser.add_argument(

@@ -10,6 +10,7 @@ from pathlib import Path
 import graphviz
 
 from bench.analysis.network_graph import network_graph, to_dot
+from bench.cli.commands import add_command
 from canloop import DEFAULT_DBC
 from canloop.com.matrix import Matrix, MatrixError, nominal_bus_load
 
@@ -18,7 +19,7 @@ PNG_DPI = 120  # dot's 72 dpi makes the small print of the node boxes hard to re
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    parser = sub.add_parser("dbc", help="print the DBC's messages and nominal bus load")
+    parser = add_command(sub, "dbc")
     parser.add_argument("--dbc", default=str(DEFAULT_DBC))
     parser.add_argument("--json", action="store_true")
     parser.add_argument(

@@ -30,6 +30,7 @@ from udsoncan.exceptions import (
     UnexpectedResponseException,
 )
 
+from bench.cli.commands import add_command
 from canloop.argtypes import positive_float
 from canloop.busspec import DEFAULT_BUS_SPEC, BusSpecError, open_bus, parse_bus_spec
 from canloop.diag import display
@@ -55,7 +56,7 @@ Request = Callable[[Client], Result]
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    parser = sub.add_parser("diag", help="UDS with one ECU: DTCs, DIDs, sessions, reset, routines")
+    parser = add_command(sub, "diag")
     _common(parser, None)  # before the action, or after it
     actions = parser.add_subparsers(dest="action", required=True, metavar="ACTION")
 

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 
+from bench.cli.commands import add_command
 from canloop.embedded import hub
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    parser = sub.add_parser("hub", help="run the hub of an embedded bus in the foreground")
+    parser = add_command(sub, "hub")
     parser.add_argument("name", help="embedded bus name, e.g. demo")
     parser.add_argument("--idle-exit", type=float, default=None, metavar="SECONDS")
     parser.add_argument("--clock", choices=("real", "virtual"), default="real")

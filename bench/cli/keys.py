@@ -12,6 +12,7 @@ import stat
 import sys
 from pathlib import Path
 
+from bench.cli.commands import add_command
 from canloop.com.secoc import (
     KEY_FILE_ENV,
     KeyFileError,
@@ -22,7 +23,7 @@ from canloop.com.secoc import (
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    parser = sub.add_parser("keys", help="create or show the SecOC key of the actuator commands")
+    parser = add_command(sub, "keys")
     parser.add_argument("action", choices=("init", "show"))
     parser.add_argument(
         "--file",

@@ -11,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+from bench.cli.commands import add_command
 from canloop.lifeline import die_with_parent
 from cloud.planner.dp import NoPlanError
 from cloud.planner.request import RequestError
@@ -20,7 +21,7 @@ DEFAULT_PORT = 8400
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = sub.add_parser("planner", help="the cloud planner: serve it, or plan one request")
+    parser = add_command(sub, "planner")
     verbs = parser.add_subparsers(dest="verb", required=True)
     serving = verbs.add_parser("serve", help="run the HTTP/JSON service")
     serving.add_argument("--host", default="127.0.0.1", help="address (default %(default)s)")

@@ -16,6 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from bench.cli.commands import add_command
 from bench.replay.process_replay import CONFIGS, format_comparison
 from bench.replay.references import (
     REFERENCE_DIR,
@@ -33,9 +34,7 @@ ALL = "all"
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    parser = sub.add_parser(
-        "process-replay", help="replay one ECU on a recorded trace and diff its outputs"
-    )
+    parser = add_command(sub, "process-replay")
     parser.add_argument("node", choices=[*sorted(CONFIGS), ALL])
     parser.add_argument(
         "--ref", type=Path, default=REFERENCE_DIR, help="reference folder (default %(default)s)"

@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from bench.cli.commands import add_command
 from bench.harness.recorder import TraceRecorder
 from canloop.argtypes import positive_float
 from canloop.busspec import BusSpecError, open_bus, parse_bus_spec
@@ -21,7 +22,7 @@ MAX_DRAIN_SECONDS = 10.0  # after the stop, at most this long for frames queued 
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    parser = sub.add_parser("record", help="record a bus to a trace file")
+    parser = add_command(sub, "record")
     parser.add_argument("--bus", required=True, help="bus spec, e.g. canloop:demo, socketcan:can0")
     parser.add_argument("-o", "--output", type=Path, required=True)
     parser.add_argument("--duration", type=positive_float, default=None, help="seconds, then stop")

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import can
 
+from bench.cli.commands import add_command
 from bench.replay.player import E2ERefresher, IdFilter, play
 from bench.trace import read_trace
 from canloop import DEFAULT_DBC
@@ -19,7 +20,7 @@ from canloop.com.secoc import KeyRing, default_key_path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    parser = sub.add_parser("replay", help="replay a trace onto a bus (canplayer-like)")
+    parser = add_command(sub, "replay")
     parser.add_argument("trace", type=Path)
     parser.add_argument("--bus", default=None, help="bus spec for every frame not mapped")
     parser.add_argument(

@@ -22,6 +22,7 @@ from bench.analysis.report import following_report
 from bench.analysis.report_urban import profile_figure, time_space_figure
 from bench.analysis.signals import Series
 from bench.analysis.spat import has_stop_lines, signal_timelines
+from bench.cli.commands import add_command
 from bench.trace import DecodedTrace, FrameArrays, TraceReadError, bus_load, decode, load_frames
 from bench.trace.rates import RateRow, rate_rows
 from canloop import DEFAULT_DBC
@@ -37,7 +38,7 @@ class ReportError(ValueError):
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    parser = sub.add_parser("report", help="figures, rate/jitter table and bus load of a run")
+    parser = add_command(sub, "report")
     parser.add_argument("folder", type=Path, help="run folder holding trace.<log|asc|blf|mcap>")
     parser.add_argument("--trace", help="file name of the trace in FOLDER (default: trace.*)")
     parser.add_argument("--out", type=Path, help="write the report here (default: FOLDER)")

@@ -13,6 +13,7 @@ import json
 import sys
 from pathlib import Path
 
+from bench.cli.commands import add_command
 from bench.harness.run import TRACES_DIR, new_run_dir, run_bench
 from bench.harness.sequencer import Timing
 from bench.scenarios.processes import DEMO_PROCESSES
@@ -25,7 +26,7 @@ from canloop.com.matrix import Matrix, MatrixError, nominal_bus_load
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    parser = sub.add_parser("restbus", help="run every node as a restbus simulation; rate table")
+    parser = add_command(sub, "restbus")
     parser.add_argument("--bus", default=DEFAULT_BUS_SPEC, help="bus spec (default %(default)s)")
     parser.add_argument("--dbc", default=str(DEFAULT_DBC))
     parser.add_argument("--duration", type=positive_float, default=10.0, help="seconds in RUN")

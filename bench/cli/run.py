@@ -22,6 +22,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from bench.cli.commands import add_command
 from bench.cloud_link.services import CloudServiceError
 from bench.faults import check_nodes, with_faults
 from bench.harness.co_scheduled import EXECUTIONS, CoScheduledError, check_plan
@@ -43,7 +44,7 @@ TRACE_FORMATS = ("log", "asc", "blf", "mcap")  # python-can's writers, and canlo
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    parser = sub.add_parser("run", help="run a scenario and judge it from its trace")
+    parser = add_command(sub, "run")
     parser.add_argument("scenario", choices=sorted(SCENARIOS))
     _add_options(parser)
     demo = sub.add_parser("demo", help=f"the main job: canloop run {DEMO_SCENARIO}")

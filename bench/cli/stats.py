@@ -26,6 +26,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from bench.cli.commands import add_command
 from bench.trace import (
     DecodedTrace,
     FrameArrays,
@@ -45,7 +46,7 @@ MALFORMED_IN_JSON = 100  # ... and in --json
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    parser = sub.add_parser("stats", help="message rates, decode errors and bus load of a trace")
+    parser = add_command(sub, "stats")
     parser.add_argument("trace", type=Path)
     parser.add_argument("--dbc", default=str(DEFAULT_DBC))
     parser.add_argument("--json", action="store_true", help="machine-readable output")
