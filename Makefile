@@ -34,17 +34,16 @@ $(SYSDEPS): $(STAMP) Makefile
 demo: $(STAMP)
 	$(VENV)/bin/canloop demo
 
-# Two workers (pytest-xdist); real-time tests share one of them (tests/conftest.py).
-# Then the SocketCAN tests, alone: in a User-mode Linux guest (tests/kernel_can_rig.py) they
-# run real time on one host CPU, which the other worker's scenario runs took from them (in
-# CI the MAB in the guest sent 698 of its 1250 commands). Both phases always run.
+# Two workers (pytest-xdist). The real-time tests, and the SocketCAN tests that run in a
+# User-mode Linux guest (tests/kernel_can_rig.py), share one of them, one after another
+# (tests/conftest.py): no two real-time runs compete, and the other worker's virtual-time
+# tests, whose results do not depend on the machine's load, fill the time beside them.
+# (The whole bench in real time in the guest, which the other worker's load starved, skips
+# in a kernel as slow as User-mode Linux.)
 TEST_WORKERS ?= 2
 
 test: $(STAMP) $(SYSDEPS)
-	@status=0; \
-	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup --durations=25 -m "not socketcan" || status=$$?; \
-	$(PY) -m pytest -n 0 --durations=10 -m socketcan || status=$$?; \
-	exit $$status
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup --durations=25
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
