@@ -24,7 +24,7 @@ import threading
 import time
 import weakref
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +32,7 @@ import can
 from can import typechecking
 
 from canloop.embedded import broadcast_hub, in_process, paths, wire
+from canloop.embedded.cyclic import FirstFrameAtOnceCyclicTask
 
 _RECV_SIZE = 1 << 18
 HUB_START_TIMEOUT = 15.0
@@ -90,6 +91,7 @@ class EmbeddedBus(can.BusABC):
         self.advances = 0  # virtual time: deadlines we went on to inside a grant
         self._held: deque[can.Message] = deque()  # frames that came with a virtual release
         self._send_lock = threading.Lock()
+        self._periodic_send_lock = threading.Lock()  # one send at a time for its cyclic tasks
         self._closed = False
         self._accept: frozenset[int] | None = None  # exact-identifier filter, hub-side too
         label = client_name or Path(sys.argv[0] or "python").name
@@ -136,6 +138,26 @@ class EmbeddedBus(can.BusABC):
         OPEN_BUSES.add(self)
 
     # -- python-can template methods -----------------------------------------------------
+    def _send_periodic_internal(
+        self,
+        msgs: Sequence[can.Message] | can.Message,
+        period: float,
+        duration: float | None = None,
+        autostart: bool = True,
+        modifier_callback: Callable[[can.Message], None] | None = None,
+    ) -> can.broadcastmanager.CyclicSendTaskABC:
+        """python-can's thread-based cyclic task, but its first frame goes out at once
+        (canloop/embedded/cyclic.py says why)."""
+        return FirstFrameAtOnceCyclicTask(
+            bus=self,
+            lock=self._periodic_send_lock,
+            messages=msgs,
+            period=period,
+            duration=duration,
+            autostart=autostart,
+            modifier_callback=modifier_callback,
+        )
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self._closed:
             raise can.CanOperationError(f"{self.channel_info} is closed")
@@ -371,6 +393,7 @@ class EmbeddedBus(can.BusABC):
     def shutdown(self) -> None:
         if self._closed:
             return
+        self.stop_all_periodic_tasks()  # before the socket goes, not after (as BusABC does)
         if self._outbuf:
             with contextlib.suppress(can.CanError):
                 self._send_record(b"", batched=True)
