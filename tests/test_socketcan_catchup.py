@@ -43,8 +43,18 @@ pytestmark = pytest.mark.socketcan
 BENCH, ECU = "vcan0", "vcan1"
 RATE_ERROR = 0.03  # issue 14: every message within 3 % of its DBC cycle time
 MAX_RUN_S = 240  # the catch-up is ~90 s of real time plus start-up and readout
-# A native kernel's system call costs well under a microsecond; the guest's, 55-87 us.
+# A native kernel's system call costs well under a microsecond; the guest's 55-87 us alone,
+# but 15-21 us measured in make test beside the other worker: too near a threshold to rely
+# on, so User-mode Linux is also recognised by name, as systemd-detect-virt does.
 MAX_SYSCALL_US = 10.0
+UML_CPUINFO = "\nvendor_id\t: User Mode Linux\n"
+
+
+def _user_mode_linux() -> bool:
+    try:
+        return UML_CPUINFO in Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
 
 
 @pytest.mark.timeout(MAX_RUN_S + 120)
@@ -52,9 +62,10 @@ def test_catchup_on_vcan0_with_the_mab_behind_the_kernel_gateway(
     matrix: Matrix, tmp_path: Path
 ) -> None:
     cost = syscall_costs()["syscall_us"]
-    if cost > MAX_SYSCALL_US:
-        pytest.skip(f"a system call costs {cost:.0f} us in this kernel (User-mode Linux?): "
-                    "the whole bench does not run real time in it")  # fmt: skip
+    if _user_mode_linux() or cost > MAX_SYSCALL_US:
+        kernel = "User-mode Linux" if _user_mode_linux() else "this kernel"
+        pytest.skip(f"a system call costs {cost:.0f} us in {kernel}: the whole bench does "
+                    "not run real time in it")  # fmt: skip
     run_dir, dump = tmp_path / "run", tmp_path / "vcan0.log"
     with (
         KernelGateway(matrix, "MAB", bench=BENCH, ecu=ECU),
