@@ -548,6 +548,7 @@ def test_in_real_time_too_frames_take_their_wire_time_and_contend(bus_name: str)
             for _ in range(100):
                 message = can.Message(arbitration_id=frame_id, data=bytes(8), is_extended_id=False)
                 talker.send(message)
+        high_done = time.perf_counter() - started  # the last 0x100 is queued now
         frames = [listener.recv(5.0) for _ in range(200)]
     assert all(m is not None for m in frames)
     received = [m for m in frames if m is not None]
@@ -556,16 +557,23 @@ def test_in_real_time_too_frames_take_their_wire_time_and_contend(bus_name: str)
     # every 0x100 wins arbitration over the 0x200 frames still queued. How many went first
     # is bounded by how long this process took to queue 100 frames (a busy machine takes
     # longer) and how late the hub may read them (the OS slack measured here), one frame
-    # per wire time, plus the one on the wire and one in the hub's hand.
+    # per wire time, plus the one on the wire and one in the hub's hand. The same bound
+    # holds inside the 0x100 block: a 0x200 can win a slot only while the next 0x100 is not
+    # queued yet (this thread, preempted beside a CPU hog, once left a 2.5 ms slot so).
     first_high = ids.index(0x100)
     allowed = math.floor((high_sent + timing.os_slack()) / duration) + 2
+    last_high = len(ids) - 1 - ids[::-1].index(0x100)
+    interleaved = ids[first_high:last_high].count(0x200)
+    allowed_inside = math.floor((high_done - high_sent + timing.os_slack()) / duration) + 2
     print(
         f"{first_high} low-priority frames first; {high_sent * 1e3:.2f} ms to queue "
-        f"them allows {allowed}"
+        f"them allows {allowed}; {interleaved} among the high-priority ones, "
+        f"{(high_done - high_sent) * 1e3:.2f} ms to queue those allows {allowed_inside}"
     )
     assert first_high <= allowed, ids[:10]
     assert first_high < 100  # the high-priority frames did overtake the queued ones
-    assert ids[first_high : first_high + 100] == [0x100] * 100
+    assert interleaved <= allowed_inside, ids[first_high : last_high + 1]
+    assert ids.count(0x100) == 100 and last_high - first_high + 1 - interleaved == 100
     stamps = np.array([m.timestamp for m in received])
     # Back to back on a saturated bus: stamps one exact frame length apart.
     # (to a µs: epoch-second floats resolve ~0.2 µs)
