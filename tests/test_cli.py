@@ -68,6 +68,18 @@ def test_every_command_of_the_table_is_its_module_s_and_has_its_options(
     assert len(usage.splitlines()) > 3, usage  # the module's own options, not the listing's stub
 
 
+def test_demo_is_run_with_the_catchup_as_make_demo_calls_it(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """``make demo`` is ``canloop demo``, a second command of run.py's."""
+    with pytest.raises(SystemExit) as ended:
+        main(["demo", "--help"])
+    assert ended.value.code == 0 and capsys.readouterr().out.startswith("usage: canloop demo")
+    from bench.cli.run import DEMO_SCENARIO
+
+    assert COMMANDS["demo"][1].endswith(f"canloop run {DEMO_SCENARIO}")
+
+
 def test_the_command_is_found_past_the_top_level_options() -> None:
     assert command_of(["--log-level", "INFO", "stats", "x.log"]) == "stats"
     assert command_of(["--log-level=INFO", "run", "catchup"]) == "run"

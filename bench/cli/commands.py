@@ -13,6 +13,7 @@ import argparse
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("bench.cli.run", "run a scenario and judge it from its trace"),
+    "demo": ("bench.cli.run", "the main job: canloop run catchup"),  # run.DEMO_SCENARIO
     "catalogue": ("bench.cli.catalogue", "list or run the standard test-case catalogue"),
     "campaign": ("bench.cli.campaign", "run a campaign file's matrix of runs"),
     "compare": ("bench.cli.compare", "eco-ACC against the baseline controller over several seeds"),

@@ -23,11 +23,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--log-level", default="WARNING")
     sub = parser.add_subparsers(dest="command", required=True)
     chosen = command_of(arguments)
+    chosen_module = COMMANDS[chosen][0] if chosen is not None else None
     for name, (module, help_line) in COMMANDS.items():
-        if name == chosen:
-            importlib.import_module(module).add_parser(sub)
-        else:
+        if module != chosen_module:
             sub.add_parser(name, help=help_line)  # listed; its options come with its module
+        elif name == chosen:
+            importlib.import_module(module).add_parser(sub)  # all of its module's commands
+        # else: another command of the chosen one's module, which added it
     args = parser.parse_args(arguments)
     logging.basicConfig(
         level=args.log_level.upper(),

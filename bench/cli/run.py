@@ -47,7 +47,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     parser = add_command(sub, "run")
     parser.add_argument("scenario", choices=sorted(SCENARIOS))
     _add_options(parser)
-    demo = sub.add_parser("demo", help=f"the main job: canloop run {DEMO_SCENARIO}")
+    demo = add_command(sub, "demo")
     demo.set_defaults(scenario=DEMO_SCENARIO)
     _add_options(demo)
 
