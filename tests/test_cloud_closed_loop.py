@@ -27,6 +27,7 @@ from mcap.reader import make_reader
 from bench.trace import Trace
 from ecu_firmware.epc.cloud_plan import PlanState
 from tests.nodes import run_cli
+from tests.traces import assert_same_trace, without_channel
 
 PARALLEL_RUNS = 2
 OUTAGE = (100.0, 130.0)
@@ -86,13 +87,6 @@ def _plan_frames(summary: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.nd
     t, valid = trace.signal("EPC_CloudPlan", "Valid")
     _, state = trace.signal("EPC_CloudPlan", "State")
     return t - trace.start, valid, state
-
-
-def _trace_without_channel(path: Path) -> bytes:
-    """The trace's bytes with the bus name (each run has its own) taken out."""
-    data = path.read_bytes()
-    channel = data.split(b"\n", 1)[0].split(b" ")[1]
-    return data.replace(b" " + channel + b" ", b" BUS ")
 
 
 def _exchanges(summary: dict[str, Any]) -> list[dict[str, Any]]:
@@ -161,8 +155,8 @@ def test_a_spat_that_disagrees_with_the_map_corrects_it_and_replans(runs):
 def test_a_lossy_link_gives_the_same_bytes_in_both_executions(runs):
     process, co = runs["lossy-process"], runs["lossy-co"]
     assert _ok(process) and _ok(co), process["_stderr"] + co["_stderr"]
-    a, b = (_trace_without_channel(Path(s["_dir"]) / "trace.log") for s in (process, co))
-    assert a == b
+    a, b = (without_channel((Path(s["_dir"]) / "trace.log").read_bytes()) for s in (process, co))
+    assert_same_trace(a, b, "process against co-scheduled")
     fates = [{k: v for k, v in e.items() if k != "compute_wall_s"} for e in _exchanges(co)]
     assert any("lost" in f for f in fates), "the lossy link lost nothing: not the test meant"
     assert fates == [

@@ -27,6 +27,7 @@ from canloop.com.matrix import Matrix
 from canloop.embedded.in_process import co_scheduled
 from canloop.embedded.interface import EmbeddedBus, VirtualTimeStallError
 from tests.nodes import run_cli
+from tests.traces import assert_same_trace
 
 FILES = Path(__file__).parent / "files"
 NODE_FAULTS = FILES / "faults" / "catchup_inputs.toml"  # it restarts a node
@@ -189,7 +190,7 @@ def test_a_fault_plan_run_gives_the_same_trace_co_scheduled(tmp_path: Path) -> N
         assert summary["execution"] == execution
         traces.append(trace)
     assert len(traces[0]) > 200_000
-    assert traces[0] == traces[1]
+    assert_same_trace(traces[0], traces[1], "process against co-scheduled")
 
 
 @pytest.mark.slow
@@ -203,7 +204,7 @@ def test_urban_seed_1_gives_the_same_trace_co_scheduled(tmp_path: Path) -> None:
         )  # fmt: skip
     (process, _), (co, summary) = found["process"], found["co-scheduled"]
     assert len(process) > 300_000
-    assert process == co
+    assert_same_trace(process, co, "process against co-scheduled")
     # One process did it all: the bench's, whose CPU is every node's.
     assert set(summary["run_cpu_s"]) == {"BENCH"}  # type: ignore[arg-type]
     assert summary["lockstep"]["releases"] > 1000  # type: ignore[index]

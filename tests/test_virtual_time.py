@@ -25,9 +25,11 @@ from canloop.com.matrix import Matrix
 from canloop.com.node import Node
 from canloop.embedded import paths, wire
 from canloop.embedded.interface import EmbeddedBus, VirtualTimeStallError
+from canloop.embedded.virtual_hub import STALL_NOTICE_ENV
 from canloop.frame_bits import classic_frame_bits
 from tests import timing
 from tests.nodes import run_cli
+from tests.traces import assert_same_trace, without_channel
 
 
 def participant(name: str, node: str, expect: int = 0) -> EmbeddedBus:
@@ -370,22 +372,37 @@ def test_catchup_in_virtual_time_passes_and_is_byte_identical_in_both_executions
     tmp_path: Path, bus_name: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Each node its own process, then all co-scheduled in one (issue 17), then co-scheduled
-    with every deadline released through the hub: the same trace, byte for byte."""
+    with every deadline released through the hub, then in processes again with the hub's
+    STALL notice (who holds time back) every half millisecond of wall time instead of every
+    2 s: the same trace, byte for byte.
+
+    The last run is what a busy host does to the lockstep: a node that takes seconds (the
+    cloud planner's compute, a starved core) has the hub tell everyone waiting why. Once a
+    notice that came just before a release with a grant ended the grant, so the trace
+    depended on the host's speed (CI, issue 13: the lossy cloud run differed)."""
     traces, lockstep = [], []
-    for run in ("process", "co-scheduled", "no-grants"):
+    for run in ("process", "co-scheduled", "no-grants", "stall-notices"):
         if run == "no-grants":
             monkeypatch.setenv("CANLOOP_VIRTUAL_GRANTS", "0")
+        if run == "stall-notices":
+            monkeypatch.delenv("CANLOOP_VIRTUAL_GRANTS")
+            monkeypatch.setenv(STALL_NOTICE_ENV, "0.0005")
         out = tmp_path / run
-        execution = "process" if run == "process" else "co-scheduled"
+        execution = "co-scheduled" if run in ("co-scheduled", "no-grants") else "process"
+        bus = bus_name if run != "stall-notices" else bus_name + "s"
         result = run_cli(
-            "run", "catchup", "--clock", "virtual", "--bus", f"canloop:{bus_name}",
+            "run", "catchup", "--clock", "virtual", "--bus", f"canloop:{bus}",
             "--exec", execution, "--out", str(out), timeout=300,
         )  # fmt: skip
         assert result.returncode == 0, result.stdout + result.stderr
         traces.append((out / "trace.log").read_bytes())
         lockstep.append(json.loads((out / "summary.json").read_text())["lockstep"])
     assert len(traces[0]) > 1_000_000
-    assert traces[0] == traces[1] == traces[2]
+    assert_same_trace(traces[0], traces[1], "co-scheduled")
+    assert_same_trace(traces[0], traces[2], "co-scheduled without grants")
+    assert_same_trace(*map(without_channel, (traces[0], traces[3])), "STALL notices every 0.5 ms")
+    notices = paths.log_path(bus_name + "s").read_text().count("virtual time stuck at")
+    assert notices > 100, notices  # the notices the run was meant to have
     grants = re.findall(
         r"(\d+) releases, (\d+) of them with a grant", paths.log_path(bus_name).read_text()
     )

@@ -86,6 +86,7 @@ class EmbeddedBus(can.BusABC):
         self._rxpos = 0
         self._bytes_read = wire.RECORD_SIZE  # the WELCOME, read by the handshake
         self.stall_notice = ""
+        self.stall_notices = 0  # STALL notices read (the hub's word on who holds time back)
         self._horizon = 0.0  # virtual time up to which the hub lets us run on (ADVANCE)
         self.releases = 0  # virtual time: times the hub released us
         self.advances = 0  # virtual time: deadlines we went on to inside a grant
@@ -262,6 +263,7 @@ class EmbeddedBus(can.BusABC):
             return True
         if kind == wire.Kind.STALL:
             self.stall_notice = wire.control_text(record)
+            self.stall_notices += 1
         return False
 
     def wait_virtual(
@@ -290,33 +292,35 @@ class EmbeddedBus(can.BusABC):
         started = time.monotonic()
         self.stall_notice = ""
         held = self._held
+        wait = wire.control_record(wire.Kind.WAIT, deadline, self._records_read)
+        self._send_record(wait, batched=True)
         while True:
-            wait = wire.control_record(wire.Kind.WAIT, deadline, self._records_read)
-            self._send_record(wait, batched=True)
-            while True:
-                if len(self._rxbuf) - self._rxpos < size:
-                    waited = time.monotonic() - started
-                    if stall_timeout is not None and waited > stall_timeout:
-                        raise VirtualTimeStallError(
-                            f"{self.channel_info}: virtual time has not advanced for "
-                            f"{waited:.0f} s of wall time ({self.stall_notice or 'no notice'})"
-                        )
-                    self._fill(1.0)
-                    continue
-                pos = self._rxpos
-                if self._rxbuf[pos] == wire.KIND_FRAME:
-                    msg = self._take_record()
-                    if msg is not None and (self._accept is not None or self._matches_filters(msg)):
-                        if math.isinf(deadline):
-                            return msg  # no deadline: the hub wakes us for each frame
-                        held.append(msg)  # our mail, handed over with the release
-                    continue
-                record = bytes(self._rxbuf[pos : pos + size])
-                self._rxpos = pos + size
-                if self._control(record):
-                    return held.popleft() if held else None
-                if record[0] == wire.Kind.STALL:
-                    break  # re-announce the wait: the notice changed our read count
+            if len(self._rxbuf) - self._rxpos < size:
+                waited = time.monotonic() - started
+                if stall_timeout is not None and waited > stall_timeout:
+                    raise VirtualTimeStallError(
+                        f"{self.channel_info}: virtual time has not advanced for "
+                        f"{waited:.0f} s of wall time ({self.stall_notice or 'no notice'})"
+                    )
+                self._fill(1.0)
+                continue
+            pos = self._rxpos
+            if self._rxbuf[pos] == wire.KIND_FRAME:
+                msg = self._take_record()
+                if msg is not None and (self._accept is not None or self._matches_filters(msg)):
+                    if math.isinf(deadline):
+                        return msg  # no deadline: the hub wakes us for each frame
+                    held.append(msg)  # our mail, handed over with the release
+                continue
+            record = bytes(self._rxbuf[pos : pos + size])
+            self._rxpos = pos + size
+            if self._control(record):
+                return held.popleft() if held else None
+            # A STALL notice is information only: the hub sent it because it holds our
+            # WAIT, and counts it in what we will have read by our next one. Sending the
+            # WAIT again would race our release: a WAIT that reaches the hub after it
+            # released us is stale, and one that ended our grant made the run depend on
+            # the host's speed (issue 13: a lossy cloud run differed under load).
 
     def _advance(self, deadline: float) -> None:
         """Go on to ``deadline`` inside our release's horizon, without a round trip: every

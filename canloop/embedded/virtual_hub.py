@@ -51,6 +51,9 @@ log = logging.getLogger("canloop.hub")
 
 FD_DATA_BITRATE = 2_000_000  # bit/s of a CAN FD data phase with bit-rate switching
 STALL_NOTICE = 2.0  # s of wall time without progress before waiting participants hear why
+# A developer's switch, as GRANTS_ENV: seconds for STALL_NOTICE. Notices every millisecond
+# show that they never change a run (tests/test_virtual_time.py).
+STALL_NOTICE_ENV = "CANLOOP_STALL_NOTICE_S"
 _UNBOUNDED = 1 << 62  # participants must never lose a frame: that would break determinism
 _COUNT_MASK = 0xFFFFFFFF
 GRANTS_ENV = "CANLOOP_VIRTUAL_GRANTS"  # "0": release every deadline through the hub
@@ -87,6 +90,7 @@ class VirtualHub(Hub):
         self.held_during_grant: list[tuple[bytearray, Client]] = []
         self.self_released: set[Client] = set()  # went on by ADVANCE: no TIME to send
         self.grants = os.environ.get(GRANTS_ENV, "1") != "0"
+        self.stall_notice = _seconds_from_env(STALL_NOTICE_ENV, STALL_NOTICE)
         self.grants_given = 0
         self.bus_free_at = 0.0
         self._sequence = 0
@@ -156,13 +160,16 @@ class VirtualHub(Hub):
                 if client not in self.participants:
                     continue
                 _k, _f, _l, _r, count, deadline = wire.HEADER.unpack_from(chunk, offset)
+                if count != client.records_out & _COUNT_MASK:
+                    # Records it has not read yet will wake it anyway: it is still running,
+                    # and this WAIT changes nothing (not even a grant it has: it may still
+                    # go on by ADVANCE once it reads its release).
+                    continue
                 if self.granted is not None and client is not self.granted:
                     # A node joining: not before the horizon.
                     deadline = max(deadline, self.grant_horizon)
                 self._end_grant(client)  # it blocks now, whatever it went on to
-                # Records it has not read yet will wake it anyway: it is still running.
-                if count == client.records_out & _COUNT_MASK:
-                    self.waiting[client] = deadline
+                self.waiting[client] = deadline
             elif kind == wire.Kind.ADVANCE:
                 deadline = wire.HEADER.unpack_from(chunk, offset)[5]
                 if client is not self.granted or not (
@@ -354,9 +361,9 @@ class VirtualHub(Hub):
 
     def _notice_stall(self) -> None:
         now = time.monotonic()
-        if not self.waiting or now - self._last_progress < STALL_NOTICE:
+        if not self.waiting or now - self._last_progress < self.stall_notice:
             return
-        if now - self._last_notice < STALL_NOTICE:
+        if now - self._last_notice < self.stall_notice:
             return
         self._last_notice = now
         running = [c.name for c in self.participants if c not in self.waiting]
@@ -371,6 +378,20 @@ class VirtualHub(Hub):
         for client in self.waiting:
             if client not in self.self_released:  # it is not blocked: it runs on a grant
                 self._enqueue(client, notice, frames=0)
+
+
+def _seconds_from_env(name: str, default: float) -> float:
+    text = os.environ.get(name)
+    if text is None:
+        return default
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (value > 0 and math.isfinite(value)):
+        log.warning("%s=%r is not a number of seconds > 0: %g s it is", name, text, default)
+        return default
+    return value
 
 
 def frame_duration(record: bytes | bytearray, bitrate: int) -> float:
