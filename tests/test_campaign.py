@@ -339,11 +339,14 @@ def test_a_ray_worker_that_dies_loses_only_its_own_run(tmp_path: Path) -> None:
     )
     runner.start()
     marker = f"runs/{first.key}/run"
+    # The whole path: another test's campaign may run the same key at the same time (on
+    # the other xdist worker), and its process is not the one to kill.
+    ours = str(out.resolve() / marker)
     victim: psutil.Process | None = None
     deadline = time.monotonic() + 120
     while victim is None and time.monotonic() < deadline and runner.is_alive():
         for proc in psutil.process_iter(["cmdline"]):
-            if any(marker in part for part in proc.info["cmdline"] or ()):
+            if any(ours in part for part in proc.info["cmdline"] or ()):
                 victim = proc
                 break
         time.sleep(0.05)  # polling for a process to appear: its presence decides

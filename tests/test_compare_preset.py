@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from bench.campaign.presets import compare_campaign
-from bench.campaign.runner import run_bus
+from bench.campaign.runner import check_bus, run_bus
 from bench.campaign.spec import expand
 from bench.scenarios.base import ScenarioOptionError
 from canloop.busspec import parse_bus_spec
@@ -75,6 +75,17 @@ def test_each_run_gets_its_own_embedded_bus_and_a_real_bus_stays_itself() -> Non
     assert first != second and first.startswith("canloop:mine")
     assert run_bus(None).startswith("canloop:cmp")
     assert run_bus(parse_bus_spec("socketcan:vcan0")) == "socketcan:vcan0"
+
+
+def test_a_real_bus_takes_one_run_at_a_time_here() -> None:
+    real = parse_bus_spec("socketcan:vcan0")
+    check_bus(real, executor="local", workers=1)
+    for bus in (None, parse_bus_spec("canloop:mine")):
+        check_bus(bus, executor="ray", workers=8)
+    with pytest.raises(ValueError, match="parallel runs need the embedded bus"):
+        check_bus(real, executor="local", workers=2)
+    with pytest.raises(ValueError, match=r"--executor ray: runs on .* one at a time"):
+        check_bus(real, executor="ray", workers=1)
 
 
 def test_compare_refuses_ray_on_a_real_bus(tmp_path: Path) -> None:

@@ -60,6 +60,23 @@ def finished_keys(out: Path) -> set[str]:
     return {p.parent.name for p in (out / "runs").glob("*/row.json")}
 
 
+def finished_count(out: Path, campaign: Campaign) -> int:
+    """How many of ``campaign``'s runs finished in ``out`` before (a rerun skips them)."""
+    return len(finished_keys(out) & {r.key for r in campaign.runs}) if out.is_dir() else 0
+
+
+def check_bus(bus: BusSpec | None, *, executor: str, workers: int) -> None:
+    """Parallel runs, and Ray's, need the embedded bus (each run gets a fresh one): any
+    other (vcan, a real interface) is this machine's one bus, for one run at a time here."""
+    if bus is None or bus.is_embedded:
+        return
+    if executor != "local":
+        raise ValueError(f"--executor {executor}: runs on {bus} go here, one at a time")
+    if workers != 1:
+        raise ValueError(f"{workers} runs at a time: parallel runs need the embedded bus, "
+                         f"not {bus}")  # fmt: skip
+
+
 def run_campaign(
     campaign: Campaign,
     out: Path,
@@ -82,9 +99,7 @@ def run_campaign(
         raise ValueError(f"keep must be one of {KEEP}, not {keep!r}")
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {EXECUTORS}, not {executor!r}")
-    if bus is not None and not bus.is_embedded and (executor != "local" or workers != 1):
-        raise ValueError(f"runs on {bus} go one at a time on this machine (executor local, "
-                         "1 worker)")  # fmt: skip
+    check_bus(bus, executor=executor, workers=workers)
     out = out.resolve()  # a Ray worker's working folder is not necessarily ours
     (out / "runs").mkdir(parents=True, exist_ok=True)
     (out / "campaign.json").write_text(json.dumps(_manifest(campaign), indent=1))

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from bench.campaign.progress import CampaignProgress
-from bench.campaign.runner import EXECUTORS, KEEP, finished_keys, run_campaign
+from bench.campaign.runner import EXECUTORS, KEEP, finished_count, run_campaign
 from bench.campaign.spec import CampaignError, load
 from bench.cli.commands import add_command
 
@@ -56,7 +56,7 @@ def campaign(args: argparse.Namespace) -> int:
     out = args.out or Path("campaigns") / args.file.stem
     print(f"canloop campaign {args.file}: {len(found.runs)} runs of {found.scenario} "
           f"({found.clock} time) into {out}", flush=True)  # fmt: skip
-    already = len(finished_keys(out) & {r.key for r in found.runs}) if out.is_dir() else 0
+    already = finished_count(out, found)
     if already:
         print(f"  {already} of {len(found.runs)} runs finished before: not run again")
     try:

@@ -29,7 +29,7 @@ from typing import Any
 from bench.analysis.comparison import RunRow, compare, markdown, row_from_summary
 from bench.campaign.presets import ComparedRun, compare_campaign
 from bench.campaign.progress import CampaignProgress
-from bench.campaign.runner import EXECUTORS, KEEP, finished_keys, run_campaign
+from bench.campaign.runner import EXECUTORS, KEEP, check_bus, finished_count, run_campaign
 from bench.cli.commands import add_command
 from bench.harness.run import TRACES_DIR, new_run_dir
 from bench.scenarios import SCENARIOS
@@ -128,10 +128,7 @@ def run(args: argparse.Namespace) -> int:
         bus = parse_bus_spec(args.bus)
         if args.jobs < 1:
             raise ValueError(f"--jobs {args.jobs}: must be at least 1")
-        if args.jobs > 1 and not bus.is_embedded:
-            raise ValueError(f"--jobs {args.jobs}: parallel runs need the embedded bus, not {bus}")
-        if args.executor == "ray" and not bus.is_embedded:
-            raise ValueError(f"--executor ray: runs on {bus} go here, one at a time")
+        check_bus(bus, executor=args.executor, workers=args.jobs)
         # Bad options fail here, once, not in every child run.
         campaign, compared = compare_campaign(
             args.scenario,
@@ -159,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
     started = time.monotonic()
     _link_run_folders(out, compared)
     try:
-        already = len(finished_keys(out) & {c.run.key for c in compared})
+        already = finished_count(out, campaign)
         if already:
             print(f"  {already} of {len(compared)} runs finished before: not run again")
         with CampaignProgress(len(compared), already) as show:

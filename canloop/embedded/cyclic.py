@@ -19,11 +19,17 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import Any
 
 from can.broadcastmanager import ThreadBasedCyclicSendTask
 
 
 class FirstFrameAtOnceCyclicTask(ThreadBasedCyclicSendTask):
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        # Before python-can's __init__, which starts the task: stop() may come at any time.
+        self._wake = threading.Event()
+        super().__init__(*args, **kwargs)
+
     def start(self) -> None:
         if self.thread is not None and self.thread.is_alive():
             if not self.stopped:
@@ -42,9 +48,7 @@ class FirstFrameAtOnceCyclicTask(ThreadBasedCyclicSendTask):
 
     def stop(self) -> None:
         super().stop()
-        wake = getattr(self, "_wake", None)
-        if wake is not None:
-            wake.set()
+        self._wake.set()
 
     def _send_the_rest(self, started_ns: int) -> None:
         index, due_ns = 1 % len(self.messages), started_ns + self.period_ns
