@@ -5,7 +5,7 @@ expected failure with the reason measured (strict: a fix makes the test say so).
 Seven cases run here, chosen to cover the vocabulary: a swept SpeedAction (the lead brakes
 at 3 m/s²), a curve (ISO 15622 class II), a LaneChangeAction on a distance trigger (R157
 cut-in), steady following at 25 m/s, stop and go (the standstill hold), a stationary target
-and the driver's set-speed script (ENV_DriverInput; both known failures).
+and the driver's set-speed script (ENV_DriverInput; a known failure).
 ``canloop catalogue --run --sweep`` runs the whole catalogue (README).
 """
 
@@ -21,12 +21,6 @@ from bench.harness.scenario_run import run_scenario
 from bench.scenarios import SCENARIOS
 from bench.scenarios.catalogue import PREFIX
 from canloop.com.matrix import Matrix
-
-STATIONARY_ONSET_JERK = (
-    "a stopped car that comes into radar range (150 m) at 20 m/s makes the MPC brake hard "
-    "within half a second: a 1 s mean negative jerk 1.26 times the 2.8 m/s³ ISO limit at that "
-    "speed (1.34 before issue 15's chatter fix)"
-)
 
 SET_SPEED_COAST = (
     "lowered from 30 to 20 m/s, the eco-ACC coasts (its braking penalty) at about 0.2 m/s²: "
@@ -49,12 +43,10 @@ CASES = [
     pytest.param("acc_steady_follow", None, id="acc_steady_follow"),
     # Stop and go: crept towards the stopped lead at 0.11 m/s until the MAB's standstill hold.
     pytest.param("fsra_stop_and_go", None, id="fsra_stop_and_go"),
-    pytest.param(
-        "acc_approach_stopped",
-        None,
-        id="acc_approach_stopped",
-        marks=pytest.mark.xfail(strict=True, reason=STATIONARY_ONSET_JERK),
-    ),
+    # A stopped car that comes into radar range (150 m) at 20 m/s: the MPC stepped its brake
+    # request to -7.2 kN (1 s mean negative jerk 1.26x the ISO limit) until the MAB's jerk
+    # limit (ecu_firmware/mab/jerk_limit.py): 0.74x.
+    pytest.param("acc_approach_stopped", None, id="acc_approach_stopped"),
     pytest.param(
         "acc_set_speed_step",
         None,

@@ -265,3 +265,32 @@ def test_steady_following_holds_traction_despite_radar_noise(
         assert margin[t > 30].min() > -0.1  # d_min kept to within the noise
     else:
         assert switches > 2 * MAX_TRACTION_SWITCHES_PER_MIN
+
+
+def _braking(force: float) -> MpcResult:
+    return replace(result(), traction_force=0.0, brake_force=force)
+
+
+def test_braking_builds_up_at_the_jerk_limit_unless_that_would_not_stop_in_time() -> None:
+    """A stopped car comes into range 145 m ahead at 20 m/s and the plan brakes at -7.2 kN at
+    once: the command builds up at the MAB's jerk limit instead (ISO 15622's negative jerk),
+    period by period. The same plan 40 m behind it goes through: a limited onset could not
+    stop in time there."""
+    stopped = replace(INPUTS, wheel_force=0.0, lead_distance=145.0, lead_speed=0.0,
+                      forecast=np.zeros(24))  # fmt: skip
+    state, first = longitudinal_step(LongState(), stopped, 1.0, solver(_braking(0.0)), CONFIG)
+    assert not first.onset_limited and first.brake == 0.0
+    step = CONFIG.mass * 2.0 * CONFIG.mpc_period  # 2 m/s³ at 20 m/s, over one period
+    brakes = []
+    for k in range(1, 4):
+        state, cmd = longitudinal_step(
+            state, stopped, 1.0 + k * CONFIG.mpc_period, solver(_braking(-7200.0)), CONFIG
+        )
+        assert cmd.onset_limited and not cmd.fallback
+        brakes.append(cmd.brake)
+    assert brakes == pytest.approx([-step, -2 * step, -3 * step])
+    close = replace(stopped, lead_distance=40.0)
+    _state, cmd = longitudinal_step(
+        replace(state, last_force=0.0), close, 1.5, solver(_braking(-7200.0)), CONFIG
+    )
+    assert cmd.brake == -7200.0 and not cmd.onset_limited

@@ -19,7 +19,7 @@ import numpy as np
 
 from bench.analysis.run_context import RunContext, Verdicts
 from bench.analysis.signals import decode_messages
-from bench.catalogue import limits
+from bench.catalogue import following, limits
 from bench.catalogue import set_speed as set_speed_response
 from bench.catalogue.case import Bound, Case, Criterion
 from bench.trace import rates
@@ -37,7 +37,6 @@ RATE_TOLERANCE = 0.05
 # Steady following: the lead ahead, speeds matched, no manoeuvre.
 STEADY_SPEED_DIFFERENCE = 0.5  # m/s
 STEADY_ACCEL = 0.3  # m/s²
-SWING_FROM = 5.0  # s into RUN: the start's own transient is not the lead's doing
 TRACTION_CHATTER = "traction-to-coast switches in steady following"
 # Shared criteria that do not apply (pass, "no steady following") when never measurable.
 STEADY_ONLY = ("steady_time_gap", "traction_switches_per_min")
@@ -57,11 +56,14 @@ def case_metrics(context: RunContext) -> dict[str, Any]:
     decel, jerk = limits.deceleration_check(t, v, a), limits.jerk_check(t, v, a)
     collided = truth["Collision"] > 0
     first_contact = int(np.argmax(collided)) if collided.any() else None
+    # Steady following: neither car manoeuvres (a lead that has begun to brake is not
+    # steady following, though the ego has not answered yet).
     steady = (
         present
         & (v_at_truth > 1.0)
         & (np.abs(closing) < STEADY_SPEED_DIFFERENCE)
         & (np.abs(np.interp(truth.t, t, a)) < STEADY_ACCEL)
+        & ~following.manoeuvring(truth.t, truth["LeadSpeed"], STEADY_ACCEL)
     )
     time_gap = truth["TrueGap"][steady] / v_at_truth[steady]
     table = rates.rate_table(context.messages, context.matrix, start + WARMUP, end)
@@ -71,11 +73,6 @@ def case_metrics(context: RunContext) -> dict[str, Any]:
         if len(truth)
         else np.zeros(len(command), dtype=bool)
     )
-    lead_speed = truth["LeadSpeed"][present]
-    ego_with_lead = v_at_truth[present]
-    settled = truth.t[present] >= truth.t[0] + SWING_FROM if present.any() else present[present]
-    lead_swing = float(np.ptp(lead_speed[settled])) if settled.any() else 0.0
-    ego_swing = float(np.ptp(ego_with_lead[settled])) if settled.any() else 0.0
     driver = series["ENV_DriverInput"].window(start, end)
     steps = set_speed_response.set_speed_steps(
         driver.t, driver["SetSpeed"], driver["AccEnabled"], t, v
@@ -91,8 +88,11 @@ def case_metrics(context: RunContext) -> dict[str, Any]:
         "max_speed": float(v.max(initial=0.0)),
         # At the end, against the lead then ahead (nan: no lead at the end).
         "final_speed_error": float(abs(closing[-1])) if len(truth) and present[-1] else math.nan,
-        # The ego's speed swing over the lead's, after the start (string stability).
-        "speed_swing_ratio": ego_swing / lead_swing if lead_swing > 0.1 else math.nan,
+        # The ego's speed swing over the lead's, from the lead's first manoeuvre on (string
+        # stability, bench.catalogue.following).
+        "speed_swing_ratio": following.speed_swing_ratio(
+            truth.t[present], v_at_truth[present], truth["LeadSpeed"][present]
+        ),
         "max_decel": float(-a.min(initial=0.0)),
         "decel_limit_ratio": decel.worst_ratio,
         "jerk_limit_ratio": jerk.worst_ratio,

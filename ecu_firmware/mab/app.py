@@ -163,6 +163,7 @@ class MabApp:
         )
         self._released: tuple[LongState, float] | None = None  # the pending solve's
         self.hung_fallbacks = 0  # MPC periods that fell back because a solve never ended
+        self.onset_limited = 0  # MPC commands the negative-jerk limit raised (jerk_limit.py)
         self.forecast_frames = len(matrix.get("EPC_LeadForecast").mux_values)
         self.long_state = LongState()
         self.supervisor = InputSupervisor()  # plausibility of the inputs (docs/safe_states.md)
@@ -240,6 +241,7 @@ class MabApp:
         implausible = {
             "implausible": self.supervisor.stats(),
             "mpc_task": {**self.mpc_task.stats(), "hung_fallbacks": self.hung_fallbacks},
+            "onset_limited_commands": self.onset_limited,
         }
         if not self.solve_times:
             return {"solves": 0, **implausible}
@@ -293,6 +295,7 @@ class MabApp:
         state, released = self._released
         self._released = None
         self.long_state, self.command = take_up(state, result, released, now, self.config)
+        self.onset_limited += self.command.onset_limited
 
     def _follow_the_running_solve(self, now: float) -> None:
         """Between a release and its late result: take the result up once it is there; a

@@ -75,6 +75,7 @@ from ecu_firmware.mab.eco_speed import (
     green_wave_reference,
     pulse_and_glide,
 )
+from ecu_firmware.mab.jerk_limit import JerkLimit, emergency, limit_onset
 from ecu_firmware.mab.traffic_light import (
     LightMemory,
     LightMessage,
@@ -111,6 +112,7 @@ class LongConfig:
     hold_release_speed: float = 0.5  # m/s of the lead that ends the hold
     hold_decel: float = 1.5  # m/s² of braking force while held (a 10 % grade needs ~1 m/s²)
     model: MpcParams = field(default_factory=MpcParams)  # d_min rule, stopping distance
+    jerk: JerkLimit = field(default_factory=JerkLimit)  # negative-jerk limit (jerk_limit.py)
     eco: EcoSpeedConfig = field(default_factory=EcoSpeedConfig)  # green wave, pulse and glide
 
 
@@ -146,6 +148,7 @@ class LongCommand:
     status: int
     iterations: int
     solve_time: float  # s
+    onset_limited: bool = False  # the negative-jerk limit raised this command's force
 
 
 @dataclass(frozen=True)
@@ -156,6 +159,12 @@ class LongState:
     relief: float = 0.0  # m added to the gap after a cut-in (see the module docstring)
     last_gap: float | None = None  # measured lead distance at the previous period
     holding: bool = False  # standstill hold behind a stopped lead (see the module docstring)
+    # The negative-jerk limit (ecu_firmware.mab.jerk_limit): the last command's total force
+    # and time, and whether this period's braking may build up freely (collision avoidance).
+    last_force: float | None = None
+    last_command_at: float = -math.inf
+    onset_free: bool = False
+    speed: float = 0.0  # m/s, at this period's prepare
 
 
 Solver = Callable[[MpcInput], MpcResult]
@@ -296,8 +305,51 @@ def prepare(
     if lost_light is not None:
         return replace(state, glide=GlideMode.OFF), lost_light
     state, inp = cut_in_relief(state, mpc_input(inputs, config), inputs, config)
-    state = replace(state, holding=standstill_hold(state.holding, inputs, config))
+    state = replace(
+        state,
+        holding=standstill_hold(state.holding, inputs, config),
+        onset_free=onset_free(inputs, inp, config),
+        speed=inp.speed,
+    )
     return eco_reference(state, inp, inputs, config)
+
+
+def onset_free(inputs: LongInputs, inp: MpcInput, config: LongConfig) -> bool:
+    """Whether braking may build up faster than the negative-jerk limit this period: when a
+    limited onset could not stop the ego short of the lead's d0 or of a red light's stop
+    line (see :mod:`ecu_firmware.mab.jerk_limit`)."""
+    assert inputs.speed is not None
+    decel = max(0.0, -inputs.wheel_force / config.mass)
+    checks = []
+    if inputs.lead_present:
+        room = inputs.lead_distance - config.model.d_min_standstill
+        checks.append((inputs.speed - inputs.lead_speed, room))
+    if inp.red_light is not None:
+        checks.append((inputs.speed, inp.red_light.distance_to_stop_line))
+    return any(
+        emergency(speed=inputs.speed, closing=closing, decel=decel, room=room, limit=config.jerk)
+        for closing, room in checks
+    )
+
+
+def _limited(
+    state: LongState, traction: float, brake: float, now: float, config: LongConfig
+) -> tuple[float, float, bool]:
+    """The command after the negative-jerk limit, and whether the limit changed it."""
+    if state.last_force is None or state.onset_free or not config.jerk.enabled:
+        return traction, brake, False
+    force = traction + brake
+    limited = limit_onset(
+        force,
+        state.last_force,
+        now - state.last_command_at,
+        speed=state.speed,
+        mass=config.mass,
+        limit=config.jerk,
+    )
+    if limited == force:
+        return traction, brake, False
+    return max(limited, 0.0), min(limited, 0.0), True
 
 
 def standstill_hold(holding: bool, inputs: LongInputs, config: LongConfig) -> bool:
@@ -327,18 +379,27 @@ def take_up(
         traction, brake = result.traction_force, result.brake_force
         if now > released:
             traction, brake = _planned_input(plan, now, config)
+        limited = False
         if state.holding:
             traction, brake = standstill_command(config)
+        else:
+            traction, brake, limited = _limited(state, traction, brake, now, config)
         command = LongCommand(
-            traction, brake, False, int(result.status), result.iterations, result.solve_time
-        )
-        return replace(state, plan=plan), command
+            traction, brake, False, int(result.status), result.iterations, result.solve_time,
+            onset_limited=limited,
+        )  # fmt: skip
+        return _commanded(replace(state, plan=plan), command, now), command
     status = OVERRUN if overrun else int(result.status)
     traction, brake = plan_hold_command(state, now, config)
     if state.holding:  # standing behind a stopped lead: stay stopped whatever the plan said
         traction, brake = standstill_command(config)
     command = LongCommand(traction, brake, True, status, result.iterations, result.solve_time)
-    return state, command
+    return _commanded(state, command, now), command
+
+
+def _commanded(state: LongState, command: LongCommand, now: float) -> LongState:
+    """Remembers the command for the next period's negative-jerk limit."""
+    return replace(state, last_force=command.traction + command.brake, last_command_at=now)
 
 
 def _planned_input(plan: Plan, now: float, config: LongConfig) -> tuple[float, float]:
