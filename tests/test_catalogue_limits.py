@@ -211,3 +211,17 @@ def test_traction_switches_count_only_where_the_mask_holds() -> None:
     assert math.isnan(traction_switches_per_minute(t, square, where=np.zeros_like(t, bool)))
     with pytest.raises(ValueError, match="where has shape"):
         traction_switches_per_minute(t, square, where=steady[:-1])
+
+
+def test_a_request_dithering_about_the_coasting_line_is_one_switch_not_many() -> None:
+    """Hysteresis: after a drop, the next counts only once the request has been 100 N above
+    the 50 N line again. 30 <-> 64 N every 0.5 s is dither; one real drop before it is one."""
+    t = np.arange(0.0, 60.0, 0.02)
+    dither = np.where(np.floor(t * 2) % 2 == 0, 64.0, 30.0)
+    assert traction_switches_per_minute(t, dither) == 0.0
+    once = np.where(t < 10.0, 300.0, dither)
+    assert traction_switches_per_minute(t, once) == pytest.approx(1.0, rel=0.02)
+    # Without hysteresis every dip of the 50 s of dither was one: about 50 a minute.
+    assert traction_switches_per_minute(t, once, rearm=0.0) == pytest.approx(50.0, abs=1.5)
+    # A drop outside the mask (at 10.5 s) still ends the arming: the dither after it is not one.
+    assert traction_switches_per_minute(t, once, where=t >= 11.0) == 0.0

@@ -29,9 +29,10 @@ SET_SPEED_COAST = (
 
 # Issue 15's fix (the gap rows from 1 s ahead, force-rate weight 0.2) took the traction
 # chatter of steady following from 22 (acc_steady_follow), 50 (acc_approach_slower) and ~8
-# (fsra_lead_brake) switches a minute to 0. The curve keeps 3.2 against the bound of 2: the
+# (fsra_lead_brake) switches a minute to 0. The curve keeps 2.2 against the bound of 2: the
 # radar's lead speed dips by 0.1 m/s in the arc and the request with it (253 N to 19 N, once),
-# and two blips at the approach's end fall from 82 and 150 N to just under the 50 N line.
+# and at the approach's end it falls from 150 N to 24 N (a dip from 82 to 48 N just before
+# is dither, not a switch: bench.catalogue.limits counts with 100 N of hysteresis).
 KNOWN_FAILURES = {"acc_curve": {TRACTION_CHATTER}}
 
 CASES = [

@@ -193,19 +193,26 @@ def steady_time_gap(
 # surge every 30 s is already more than a driver accepts from an ACC that follows a steady
 # lead. The catch-up's eco-ACC switched about once a second (~60 a minute).
 MAX_TRACTION_SWITCHES_PER_MIN = 2.0
+SWITCH_REARM_N = 100.0  # N above the threshold before the next drop counts (hysteresis)
 
 
 def traction_switches_per_minute(
     t: npt.ArrayLike,
     traction: npt.ArrayLike,
+    *,
     threshold: float = 50.0,
     since: float = 0.0,
     where: npt.ArrayLike | None = None,
+    rearm: float = SWITCH_REARM_N,
 ) -> float:
     """How often the traction request drops from above ``threshold`` (N) to at or below it
     (a traction-to-coast switch), per minute of the window t >= ``since``; with ``where``
     (a boolean per sample, e.g. steady following) only drops between two such samples
     count, per minute of the time between such pairs.
+
+    A drop counts once the request has been at least ``rearm`` above the threshold since the
+    last one (hysteresis, as any switch counter on a noisy signal has): a request that
+    dithers between 30 and 64 N crosses the 50 N line twice without a switch anyone feels.
 
     A drivability measure: each drop is a surge the occupants feel, and in steady following
     a smooth controller holds a steady traction force instead. nan if the window is shorter
@@ -224,7 +231,15 @@ def traction_switches_per_minute(
     duration = float(np.sum(np.diff(times)[pair]))
     if duration <= 0.0:
         return math.nan
-    drops = int(np.count_nonzero(pair & (force[:-1] > threshold) & (force[1:] <= threshold)))
+    crossings = np.flatnonzero((force[:-1] > threshold) & (force[1:] <= threshold))
+    # A crossing is a switch when a sample at or above threshold + rearm came after the last
+    # switch (counted or outside the mask); the others are dither.
+    armed_at = np.flatnonzero(force >= threshold + rearm)
+    drops, last = 0, -1
+    for k in crossings:
+        if np.searchsorted(armed_at, last + 1) < np.searchsorted(armed_at, k + 1):
+            drops += int(pair[k])
+            last = int(k)
     return 60.0 * drops / duration
 
 
