@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -218,7 +219,10 @@ def test_missing_external_node_fails_clearly(tmp_path: Path, bus_name: str) -> N
         timeout=120,
     )
     assert result.returncode == 1
-    assert "no heartbeat within 3 s from MAB" in result.stderr
+    # MAB is named; on a loaded machine a node still starting after 3 s is named beside it
+    # ("from EPC, MAB": a hog run, issue 13), as it should be.
+    named = re.search(r"no heartbeat within 3 s from ([\w, ]+) on ", result.stderr)
+    assert named is not None and "MAB" in named.group(1).split(", "), result.stderr
 
 
 def test_unknown_node_in_without_is_refused(tmp_path: Path) -> None:

@@ -34,6 +34,7 @@ from tests.socketcan_tools import STARTUP_S, Candump, EcuProcess, KernelGateway
 BENCH, ECU = "vcan0", "vcan1"
 CRUISE = {"VehicleSpeed": 20.0, "LongAccel": 0.0, "WheelForce": 400.0}
 NO_LEAD = {"Distance": 150.0, "Speed": 0.0, "Valid": 0, "Source": 0}
+DIAG_ATTEMPTS = 3  # canloop diag reads through the gateway, asking again on no answer
 # The gateway's own forwarding, in the guest's one CPU: see the note for the measured figure.
 LATENCY_P99_MS = 1.0
 
@@ -110,11 +111,19 @@ def _read_through_the_gateway() -> None:
     """The tester on the bench's side reads the MAB through the gateway's diagnostic routes
     (ISO-TP both ways: udsoncan's client, canloop diag), as after every run: its VIN, and
     the speed it received through the gateway's inbound routes."""
-    answer = subprocess.run(
-        [sys.executable, "-m", "bench.cli", "diag", "--bus", f"socketcan:{BENCH}", "--ecu", "MAB",
-         "--timeout", "5", "--json", "read-did", "vin", "vehicle_speed"],
-        capture_output=True, text=True, timeout=STARTUP_S,
-    )  # fmt: skip
+    # A tester asks again when an answer does not come, as one does on a real bench: the
+    # guest's MAB can be starved of CPU for over a second beside a loaded host, and ISO-TP's
+    # consecutive-frame timeout (1 s) then ends that transfer (a hog run, issue 13). A route
+    # that does not work fails every attempt.
+    for _attempt in range(DIAG_ATTEMPTS):
+        answer = subprocess.run(
+            [sys.executable, "-m", "bench.cli", "diag", "--bus", f"socketcan:{BENCH}", "--ecu",
+             "MAB", "--timeout", "5", "--json", "read-did", "vin", "vehicle_speed"],
+            capture_output=True, text=True, timeout=STARTUP_S,
+        )  # fmt: skip
+        if answer.returncode != 2 or "no answer" not in answer.stderr:
+            break
+        print(f"no answer through the gateway, asking again: {answer.stderr.strip()}")
     assert answer.returncode == 0, answer.stderr
     values = {d["name"]: d["value"] for d in json.loads(answer.stdout)["dids"]}
     print("read through the gateway:", values)
