@@ -216,7 +216,10 @@ def _scaled(sig: SignalPlan, raw: _U64) -> npt.NDArray[Any]:
     number: npt.NDArray[Any]
     if sig.is_float:
         width = _FLOAT_VIEWS[sig.length]
-        number = raw.astype(f"<u{sig.length // 8}").view(width).astype(np.float64)
+        # A signalling NaN in the payload is data: widening it quietly gives cantools' NaN
+        # (numpy would warn "invalid value encountered in cast").
+        with np.errstate(invalid="ignore"):
+            number = raw.astype(f"<u{sig.length // 8}").view(width).astype(np.float64)
     elif sig.signed:
         sign = np.uint64(1 << (sig.length - 1))
         number = ((raw ^ sign) - sign).view(np.int64)
